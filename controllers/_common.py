@@ -1,0 +1,31 @@
+"""What the controllers share: the robot model, the ports, gain checks."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cosim.block import Port
+from cosim.robots.catalog import dynamics_model
+
+
+def tracking_inputs(n: int) -> tuple[Port, ...]:
+    return (Port("q", n, "rad"), Port("dq", n, "rad/s"),
+            Port("q_d", n, "rad"), Port("dq_d", n, "rad/s"), Port("ddq_d", n, "rad/s2"))
+
+
+def square(name: str, M: np.ndarray, n: int, *, positive: bool = True) -> np.ndarray:
+    """Check a gain matrix: n x n, symmetric positive definite when ``positive``."""
+    if M.ndim == 1 and M.size == 1:
+        M = M[0] * np.eye(n)
+    if M.shape != (n, n):
+        raise ValueError(f"{name} must be {n} x {n} (or a list of {n} diagonal entries), got shape {M.shape}")
+    if positive:
+        if not np.allclose(M, M.T):
+            raise ValueError(f"{name} must be symmetric")
+        if np.linalg.eigvalsh(M).min() <= 0:
+            raise ValueError(f"{name} must be positive definite")
+    return M
+
+
+def model(name: str):
+    return dynamics_model(name)

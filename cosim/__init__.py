@@ -1,0 +1,20 @@
+"""Adaptive motion control of rigid robots, studied by co-simulation.
+
+``cosim.run(path)`` runs a scenario file and returns its result; see :mod:`cosim.scenario` for the
+file format, :mod:`cosim.master` for the co-simulation master and :mod:`cosim.block` for blocks.
+"""
+
+from .errors import (AlgebraicLoopError, BuildError, ConnectionError_, CosimError, DivergedError,
+                     FMUError, FMUFileError, RobotModelError, RunError, ScenarioError, UserError)
+
+__version__ = "0.1.0"
+
+
+def run(path, t_end=None, step=None, overrides=None, **kwargs):
+    """Run the scenario file ``path``; see :func:`cosim.runner.run`."""
+    from .runner import run as _run
+    return _run(path, t_end=t_end, step=step, overrides=overrides, **kwargs)
+
+
+__all__ = ["run", "CosimError", "UserError", "ScenarioError", "ConnectionError_", "AlgebraicLoopError",
+           "FMUError", "FMUFileError", "BuildError", "RobotModelError", "RunError", "DivergedError"]

@@ -1,0 +1,240 @@
+"""Blocks and ports: the one interface the master sees.
+
+A *block* has input and output ports. Each port has a name, a size and a unit. Each output
+declares which inputs it depends on at the same instant (direct feedthrough); that is what orders
+the blocks within a communication step and finds algebraic loops.
+
+The master drives every block, Python or FMU, through five calls:
+
+``start(t0)``
+    initialise; publish the outputs that do not depend on the inputs (the *state outputs*).
+``refresh(t)``
+    publish the state outputs at ``t`` (after the block was advanced to ``t``).
+``io(t)``
+    read the inputs (held until the next ``io``) and publish the feedthrough outputs at ``t``.
+``advance(t, H)``
+    step from ``t`` to ``t + H`` with the inputs held (zero-order hold).
+``close()``
+    release everything; safe to call twice and after a failure.
+
+Signals live in one flat list owned by the master (``vals``); a block reads its inputs from and
+writes its outputs to the slots the master gave it in :meth:`Block.bind`. That keeps the per-step
+path free of dictionaries and copies.
+
+Python blocks are written as pure functions of time, state and inputs (see :class:`PythonBlock`),
+so they can be tested alone, without a master.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from operator import itemgetter
+from typing import Any, ClassVar, Sequence
+
+import numpy as np
+
+from .errors import CosimError
+
+
+@dataclass(frozen=True)
+class Port:
+    """A named signal of fixed size and unit (SI, as in the unit strings of FMI: ``rad``, ``N.m``)."""
+
+    name: str
+    size: int = 1
+    unit: str = ""
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        if self.size < 1:
+            raise CosimError(f"port '{self.name}': size must be >= 1, got {self.size}")
+
+
+class Block:
+    """Master-facing interface shared by Python blocks and FMUs.
+
+    Subclasses set ``inputs``, ``outputs`` and ``feedthrough`` (output name -> names of the inputs it
+    depends on at the same instant; outputs not listed depend on none).
+    """
+
+    kind: ClassVar[str] = "block"
+
+    def __init__(self, name: str, *, rate: int = 1) -> None:
+        self.name = name
+        self.rate = int(rate)
+        self._vals: list[Any] = []
+        self._in_slots: tuple[int, ...] = ()
+        self._out_slots: tuple[int, ...] = ()
+
+    # -- declared by subclasses (instance or class attributes) --
+    inputs: Sequence[Port] = ()
+    outputs: Sequence[Port] = ()
+    feedthrough: dict[str, tuple[str, ...]] = {}
+
+    # -- derived structure --
+    def in_port(self, name: str) -> Port | None:
+        return next((p for p in self.inputs if p.name == name), None)
+
+    def out_port(self, name: str) -> Port | None:
+        return next((p for p in self.outputs if p.name == name), None)
+
+    @property
+    def feedthrough_outputs(self) -> tuple[int, ...]:
+        """Indices of outputs that depend on some input at the same instant."""
+        return tuple(i for i, p in enumerate(self.outputs) if self.feedthrough.get(p.name))
+
+    @property
+    def state_outputs(self) -> tuple[int, ...]:
+        """Indices of outputs that depend on no input at the same instant."""
+        return tuple(i for i, p in enumerate(self.outputs) if not self.feedthrough.get(p.name))
+
+    def bind(self, vals: list[Any], in_slots: Sequence[int], out_slots: Sequence[int]) -> None:
+        """Called once by the master: where this block reads its inputs and writes its outputs."""
+        self._vals = vals
+        self._in_slots = tuple(in_slots)
+        self._out_slots = tuple(out_slots)
+
+    # -- the five calls of the master --
+    def start(self, t0: float) -> None:
+        raise NotImplementedError
+
+    def refresh(self, t: float) -> None:
+        raise NotImplementedError
+
+    def io(self, t: float) -> None:
+        raise NotImplementedError
+
+    def advance(self, t: float, H: float) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+    # -- optional extras --
+    def true_parameters(self) -> dict[str, np.ndarray]:
+        """Values a logger may show beside estimates (e.g. the plant's true theta)."""
+        return {}
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} '{self.name}'>"
+
+
+def _gather(slots: tuple[int, ...]):
+    """A fast callable vals -> tuple of the values at ``slots`` (itemgetter returns a bare item for one slot)."""
+    if not slots:
+        return lambda vals: ()
+    if len(slots) == 1:
+        s = slots[0]
+        return lambda vals: (vals[s],)
+    return itemgetter(*slots)
+
+
+class PythonBlock(Block):
+    """A block written as pure functions of (t, x, u).
+
+    Subclasses declare ``inputs``, ``outputs``, ``feedthrough`` and a frozen dataclass ``Params``,
+    and implement:
+
+    ``initial_state(self) -> np.ndarray``
+        the state at t0 (an empty array for a stateless block; the default).
+    ``output(self, t, x, u) -> tuple[np.ndarray, ...]``
+        every output, in declared order; ``u`` is a tuple of the inputs in declared order.
+        Outputs not declared as feedthrough must not depend on ``u``.
+    ``derivative(self, t, x, u) -> np.ndarray``
+        for continuous state: dx/dt. The block is integrated with classic RK4, ``substeps`` per
+        step, with ``u`` held (zero-order hold).
+    or ``update(self, t, x, u, h) -> np.ndarray``
+        for discrete state: x at t + h.
+
+    Everything a block needs is in ``self.params`` (typed, immutable); the state ``x`` is owned by
+    the caller, so ``output``/``derivative`` can be called alone in tests.
+    """
+
+    kind: ClassVar[str] = "python"
+
+    @dataclass(frozen=True)
+    class Params:
+        pass
+
+    substeps: int = 1
+
+    def __init__(self, name: str, params: Any = None, *, rate: int = 1) -> None:
+        super().__init__(name, rate=rate)
+        self.params = params if params is not None else type(self).Params()
+        self.x: np.ndarray = np.zeros(0)
+        self.u: tuple = ()
+        self.n_outputs_state = 0
+
+    # -- model functions, overridden by subclasses --
+    def initial_state(self) -> np.ndarray:
+        return np.zeros(0)
+
+    def output(self, t: float, x: np.ndarray, u: tuple) -> tuple:  # type: ignore[override]
+        raise NotImplementedError(f"{type(self).__name__}.output")
+
+    def derivative(self, t: float, x: np.ndarray, u: tuple) -> np.ndarray:
+        raise NotImplementedError
+
+    def update(self, t: float, x: np.ndarray, u: tuple, h: float) -> np.ndarray:
+        """Default: RK4 of ``derivative`` over h with ``substeps`` substeps and u held."""
+        n = self.substeps
+        dt = h / n
+        f = self.derivative
+        for i in range(n):
+            ti = t + i * dt
+            k1 = f(ti, x, u)
+            k2 = f(ti + 0.5 * dt, x + (0.5 * dt) * k1, u)
+            k3 = f(ti + 0.5 * dt, x + (0.5 * dt) * k2, u)
+            k4 = f(ti + dt, x + dt * k3, u)
+            x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return x
+
+    # -- the master's calls --
+    def bind(self, vals, in_slots, out_slots) -> None:
+        super().bind(vals, in_slots, out_slots)
+        self._get_u = _gather(self._in_slots)
+        ft = self.feedthrough_outputs
+        self._has_ft = bool(ft)
+        self._has_state = len(ft) < len(self.outputs)
+        self._has_x = None  # decided at start
+        o0 = self._out_slots[0] if self._out_slots else 0
+        self._out_slice = slice(o0, o0 + len(self._out_slots))
+        # The master allocates a block's output slots contiguously (checked here).
+        if self._out_slots and self._out_slots != tuple(range(o0, o0 + len(self._out_slots))):
+            raise CosimError(f"block '{self.name}': output slots must be contiguous")
+
+    def start(self, t0: float) -> None:
+        self.x = np.asarray(self.initial_state(), dtype=float)
+        self._has_x = self.x.size > 0
+        self.u = tuple(np.zeros(p.size) for p in self.inputs)
+        self._write(t0)
+
+    def _write(self, t: float) -> None:
+        y = self.output(t, self.x, self.u)
+        if len(y) != len(self.outputs):
+            raise CosimError(f"block '{self.name}': output() returned {len(y)} values, "
+                             f"expected {len(self.outputs)} ({', '.join(p.name for p in self.outputs)})")
+        self._vals[self._out_slice] = y
+
+    def refresh(self, t: float) -> None:
+        if self._has_state:
+            self._vals[self._out_slice] = self.output(t, self.x, self.u)
+
+    def io(self, t: float) -> None:
+        self.u = self._get_u(self._vals)
+        if self._has_ft:
+            self._vals[self._out_slice] = self.output(t, self.x, self.u)
+
+    def advance(self, t: float, H: float) -> None:
+        if self._has_x:
+            self.x = self.update(t, self.x, self.u, H)
+
+
+def params_dataclass(cls: type) -> type:
+    """Decorator: a frozen, keyword-only dataclass for block parameters."""
+    return dataclass(frozen=True, kw_only=True)(cls)
+
+
+def fields(params_cls: type) -> tuple[dataclasses.Field, ...]:
+    return dataclasses.fields(params_cls)

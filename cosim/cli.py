@@ -1,0 +1,190 @@
+"""The ``cosim`` command.
+
+    cosim run SCENARIO [--out DIR] [--t-end T] [--step H] [--set PATH=VALUE ...]
+                       [--spawn | --connect URL] [--no-log] [--strict] [--quiet]
+    cosim check SCENARIO [--set PATH=VALUE ...]
+    cosim fmu build [--out DIR] [--fmi 2|3]
+    cosim blocks
+
+Exit codes: 0 done (a diverged closed loop is a result and is reported, unless --strict),
+2 invalid input (nothing was run, no file written), 1 failure while running.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+from pathlib import Path
+
+from .errors import CosimError, UserError
+
+EXIT_OK, EXIT_RUN, EXIT_INPUT = 0, 1, 2
+
+
+def _overrides(items: list[str]) -> dict[str, str]:
+    out = {}
+    for it in items or []:
+        if "=" not in it:
+            raise UserError(f"--set {it!r}: expected PATH=VALUE, e.g. --set controller.params.Lambda=[10,10]")
+        k, v = it.split("=", 1)
+        out[k.strip()] = v.strip()
+    return out
+
+
+def _fmt(v) -> str:
+    import numpy as np
+    a = np.atleast_1d(v)
+    return "  ".join(f"{x:10.4g}" for x in a)
+
+
+def _summary(res, out) -> None:
+    import numpy as np
+    m = res.metrics
+    w = out.write
+    status = {"completed": "completed", "diverged": "DIVERGED", "failed": "FAILED"}.get(res.status, res.status)
+    w(f"\n{res.scenario}: {status}" + (f": {res.message}" if res.message else "") + "\n")
+    if "rms_e" in m:
+        n = len(m["rms_e"])
+        w(f"  {'joint':<22}" + "".join(f"{i + 1:>12}" for i in range(n)) + "\n")
+        w(f"  {'RMS tracking error deg':<22}" + "".join(f"{math.degrees(x):12.4g}" for x in m["rms_e"]) + "\n")
+        w(f"  {'max tracking error deg':<22}" + "".join(f"{math.degrees(x):12.4g}" for x in m["max_e"]) + "\n")
+    if "max_tau" in m:
+        w(f"  {'max |tau| N.m':<22}" + "".join(f"{x:12.4g}" for x in m["max_tau"]) + "\n")
+    w(f"  simulated {m['sim_time']:.6g} s in {m['wall_time']:.3f} s wall "
+      f"({m['real_time_factor']:.1f}x real time, {m['steps']} steps)\n")
+    if res.rrd:
+        w(f"  log: {res.rrd}   (view: rerun {res.rrd})\n")
+
+
+def cmd_run(a) -> int:
+    from . import runner
+
+    bar = None
+    quiet = a.quiet or not sys.stderr.isatty()
+
+    def on_start(built, rrd):
+        nonlocal bar
+        if not quiet:
+            from tqdm import tqdm
+            scn = built.scenario
+            bar = tqdm(total=scn.t_end - scn.t_start, unit="s sim", desc=scn.name, file=sys.stderr,
+                       bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.3g}/{total:.3g} s [{elapsed}<{remaining}]")
+
+    def progress(t):
+        if bar is not None:
+            bar.update(t - bar.n)
+
+    try:
+        res = runner.run(a.scenario, t_end=a.t_end, step=a.step, overrides=_overrides(a.set),
+                         out_dir=a.out, log=False if a.no_log else None, spawn=a.spawn,
+                         connect=a.connect, keep=False, progress=progress, on_start=on_start)
+    finally:
+        if bar is not None:
+            bar.close()
+    _summary(res, sys.stdout)
+    if res.status == "diverged":
+        return EXIT_RUN if a.strict else EXIT_OK
+    return EXIT_OK
+
+
+def cmd_check(a) -> int:
+    from . import runner, scenario
+
+    scn = scenario.load(a.scenario, _overrides(a.set))
+    built = runner.build(scn)
+    try:
+        m = built.master
+        print(f"{a.scenario}: ok")
+        print(f"  {len(m.blocks)} blocks, {len(m.connections)} connections, step {scn.step:g} s, "
+              f"t_end {scn.t_end:g} s")
+        print("  order within a step: " + " -> ".join(b.name for b in m.order))
+        for b in m.blocks:
+            print(f"  {b.name:<12} {b.kind:<7} rate {b.rate}  in: "
+                  f"{', '.join(f'{p.name}[{p.size}]' for p in b.inputs) or '-'}  out: "
+                  f"{', '.join(f'{p.name}[{p.size}]' for p in b.outputs) or '-'}")
+    finally:
+        for b in built.blocks:
+            b.close()
+    return EXIT_OK
+
+
+def cmd_fmu_build(a) -> int:
+    from . import fmu_build
+
+    out = Path(a.out)
+    versions = (a.fmi,) if a.fmi else (2, 3)
+    paths = fmu_build.build_all(out, fmi_versions=versions)
+    for p in paths:
+        print(p)
+    return EXIT_OK
+
+
+def cmd_blocks(a) -> int:
+    from . import params, registry
+
+    for name in registry.names():
+        cls = registry.get(name)
+        doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
+        print(f"{name}: {doc}")
+        for fname, tdesc, default in params.describe(cls.Params):
+            print(f"    {fname:<14} {tdesc:<24} default {default!r}".replace("\n", " "))
+    return EXIT_OK
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cosim", description="Adaptive motion control of rigid robots, by co-simulation.",
+                                epilog="Exit codes: 0 done, 2 invalid input, 1 failure while running.")
+    sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+
+    r = sub.add_parser("run", help="run a scenario and log it to Rerun",
+                       description="Run a scenario file; write a Rerun log (.rrd) and print a summary.")
+    r.add_argument("scenario", help="scenario file (.toml)")
+    r.add_argument("--out", metavar="DIR", help="folder for the .rrd (default: the scenario's logging.dir, 'runs')")
+    r.add_argument("--t-end", type=float, metavar="T", help="end time in s (overrides simulation.t_end)")
+    r.add_argument("--step", type=float, metavar="H", help="communication step in s (overrides simulation.step)")
+    r.add_argument("--set", action="append", metavar="PATH=VALUE", default=[],
+                   help="override a scenario field, e.g. --set controller.params.Lambda=[10,10] (repeatable)")
+    g = r.add_mutually_exclusive_group()
+    g.add_argument("--spawn", action="store_true", help="also open the Rerun viewer and stream to it")
+    g.add_argument("--connect", metavar="URL", help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    r.add_argument("--no-log", action="store_true", help="write no .rrd file")
+    r.add_argument("--strict", action="store_true", help="exit 1 when the closed loop diverges")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_run)
+
+    c = sub.add_parser("check", help="validate a scenario without running it")
+    c.add_argument("scenario")
+    c.add_argument("--set", action="append", metavar="PATH=VALUE", default=[])
+    c.set_defaults(func=cmd_check)
+
+    f = sub.add_parser("fmu", help="FMU tools")
+    fs = f.add_subparsers(dest="fmu_cmd", required=True, metavar="COMMAND")
+    fb = fs.add_parser("build", help="build every FMU of fmus/ into .fmu files other FMI tools can load")
+    fb.add_argument("--out", metavar="DIR", default="build/fmus", help="output folder (default build/fmus)")
+    fb.add_argument("--fmi", type=int, choices=(2, 3), help="only this FMI version (default both)")
+    fb.set_defaults(func=cmd_fmu_build)
+
+    b = sub.add_parser("blocks", help="list the Python blocks a scenario can name, with their parameters")
+    b.set_defaults(func=cmd_blocks)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = parser().parse_args(argv)
+    try:
+        return a.func(a)
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("\ninterrupted; the log was flushed up to this point", file=sys.stderr)
+        return 130
+    except CosimError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_RUN
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,92 @@
+"""One error hierarchy for the whole framework.
+
+Every error a user can cause (a bad scenario, a bad robot description, a bad FMU) derives from
+:class:`CosimError`, and also from the matching builtin (``ValueError``, ``RuntimeError``) so that
+generic handlers keep working. The CLI turns a :class:`UserError` into exit code 2 and a
+:class:`RunError` into exit code 1, printing only the message.
+"""
+
+from __future__ import annotations
+
+
+class CosimError(Exception):
+    """Base of every error raised on purpose by this package."""
+
+
+class UserError(CosimError, ValueError):
+    """Invalid input: the message names the file, the field and what was expected (CLI exit 2)."""
+
+
+class ScenarioError(UserError):
+    """A scenario file that cannot be read or does not validate.
+
+    ``file`` and ``field`` (a dotted path such as ``components.robot.params.m1``) are kept as
+    attributes so that tests and tools can check them without parsing the message.
+    """
+
+    def __init__(self, message: str, *, file: str | None = None, field: str | None = None):
+        self.file = file
+        self.field = field
+        where = ": ".join(p for p in (file, field) if p)
+        super().__init__(f"{where}: {message}" if where else message)
+
+
+class ConnectionError_(ScenarioError):
+    """A connection that names an unknown block or port, mismatches size or unit, or is missing."""
+
+
+class AlgebraicLoopError(ScenarioError):
+    """A cycle of direct-feedthrough connections, refused before the run."""
+
+
+class RobotModelError(UserError):
+    """A robot description (DH table, URDF) that is not a serial revolute arm with valid inertia."""
+
+    def __init__(self, message: str, *, file: str | None = None, link: str | None = None,
+                 field: str | None = None):
+        self.file, self.link, self.field = file, link, field
+        where = ": ".join(p for p in (file, f"link {link}" if link else None, field) if p)
+        super().__init__(f"{where}: {message}" if where else message)
+
+
+class FMUError(CosimError, RuntimeError):
+    """An FMU that cannot be loaded, or an FMI call that returned an error status."""
+
+    def __init__(self, message: str, *, block: str | None = None, function: str | None = None,
+                 status: str | None = None, time: float | None = None):
+        self.block, self.function, self.status, self.time = block, function, status, time
+        parts = []
+        if block:
+            parts.append(f"block '{block}'")
+        if function:
+            parts.append(f"{function}")
+        if status:
+            parts.append(f"returned {status}")
+        if time is not None:
+            parts.append(f"at t = {time:.6g} s")
+        super().__init__(f"{' '.join(parts)}: {message}" if parts else message)
+
+
+class FMUFileError(FMUError, UserError):
+    """An FMU path that is missing, not an FMU, or an archive with unsafe entries (CLI exit 2)."""
+
+
+class BuildError(CosimError, RuntimeError):
+    """Compiling an FMU from the sources in ``fmus/`` failed (the compiler output is attached)."""
+
+
+class RunError(CosimError, RuntimeError):
+    """A failure while running (CLI exit 1)."""
+
+
+class DivergedError(RunError):
+    """The closed loop became unstable: a signal is not finite or exceeds the divergence bound.
+
+    Raised by the master; ``cosim run`` reports it as a result ("diverged at t = 3.2 s") and keeps
+    the log written up to that time.
+    """
+
+    def __init__(self, message: str, *, time: float, block: str | None = None,
+                 port: str | None = None):
+        self.time, self.block, self.port = time, block, port
+        super().__init__(message)

@@ -1,0 +1,436 @@
+"""The fixed-step co-simulation master.
+
+Every block sits on one time grid t_k = t0 + k h. A block of ``rate`` m is active every m-th
+step and is advanced by m h; between its steps its outputs and inputs are held (zero-order hold).
+One communication step k does, in this order:
+
+1. ``io(t_k)`` of each active block, in an order derived from direct feedthrough (a block whose
+   feedthrough output feeds another comes first): the block reads its inputs and publishes the
+   outputs that depend on them. Outputs that do not (the state outputs) were published before.
+2. record the signals at t_k;
+3. ``advance(t_k, m h)`` of each active block, with its inputs held;
+4. ``refresh(t_k+1)`` of each block whose step ends at t_k+1: it publishes its new state outputs.
+
+Feedback through a block without feedthrough (a plant) is therefore a Gauss-Seidel sweep in
+which the controller sees the plant's outputs at t_k, as on a real sampled loop. A cycle of
+direct-feedthrough connections (an algebraic loop) has no such order and is refused before the run.
+Results are deterministic: nothing depends on timing, threads or dictionary order.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time as _time
+from dataclasses import dataclass, field
+from operator import itemgetter
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from .block import Block, Port
+from .errors import AlgebraicLoopError, ConnectionError_, CosimError, DivergedError, RunError, ScenarioError
+
+
+@dataclass(frozen=True)
+class Connection:
+    """``src.port -> dst.port``; ``where`` locates it in the scenario for messages."""
+
+    src: str
+    src_port: str
+    dst: str
+    dst_port: str
+    where: str | None = None
+
+    @classmethod
+    def parse(cls, text: str, where: str | None = None, file: str | None = None) -> "Connection":
+        parts = [p.strip() for p in text.split("->")]
+        ends = [p.split(".") for p in parts]
+        if len(parts) != 2 or any(len(e) != 2 or not all(e) for e in ends):
+            raise ConnectionError_(f"expected \"block.port -> block.port\", got {text!r}",
+                                   file=file, field=where)
+        (a, ap), (b, bp) = ends
+        return cls(a, ap, b, bp, where)
+
+    def __str__(self) -> str:
+        return f"{self.src}.{self.src_port} -> {self.dst}.{self.dst_port}"
+
+
+@dataclass
+class RunStats:
+    steps: int = 0
+    t_end: float = 0.0
+    wall_time: float = 0.0
+    status: str = "completed"          # completed | diverged | failed | interrupted
+    message: str = ""
+
+
+class Recorder:
+    """Collects rows of recorded signals into a fixed chunk buffer and hands full chunks to sinks.
+
+    A sink has ``write(t: (N,), data: (N, W))``; memory does not grow with the
+    run unless a sink keeps the chunks (the in-memory result does; the Rerun log and the metrics do
+    not).
+    """
+
+    def __init__(self, names: Sequence[str], sizes: Sequence[int], sinks: Sequence[Any], *,
+                 chunk: int = 1000) -> None:
+        self.names, self.sizes = list(names), list(sizes)
+        self.width = int(sum(sizes))
+        self.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        self.sinks = list(sinks)
+        self.chunk = int(chunk)
+        self.t = np.empty(self.chunk)
+        self.data = np.empty((self.chunk, max(self.width, 1)))
+        self.n = 0
+        self.rows = 0
+
+    def column(self, name: str) -> slice:
+        i = self.names.index(name)
+        return slice(int(self.offsets[i]), int(self.offsets[i + 1]))
+
+    def flush(self) -> None:
+        n = self.n
+        if n:
+            t, d = self.t[:n], self.data[:n, :self.width]
+            for s in self.sinks:
+                s.write(t, d)
+            self.rows += n
+            self.n = 0
+
+    def close(self) -> None:
+        """Flush what is buffered; the sinks are closed by whoever opened them."""
+        self.flush()
+
+
+class Master:
+    """Runs blocks connected by ``connections`` with communication step ``h``.
+
+    ``constants`` gives values for inputs that are not connected ({(block, port): value}); every
+    other input must be connected exactly once.
+    """
+
+    def __init__(self, blocks: Sequence[Block], connections: Sequence[Connection], h: float, *,
+                 constants: dict[tuple[str, str], Any] | None = None, file: str | None = None) -> None:
+        if not (h > 0 and math.isfinite(h)):
+            raise ScenarioError(f"step must be > 0, got {h}", file=file, field="simulation.step")
+        self.h = float(h)
+        self.file = file
+        self.blocks = list(blocks)
+        self.by_name: dict[str, Block] = {}
+        for b in self.blocks:
+            if b.name in self.by_name:
+                raise ScenarioError(f"two blocks are named '{b.name}'", file=file, field=f"components.{b.name}")
+            if not (isinstance(b.rate, int) and b.rate >= 1):
+                raise ScenarioError(f"rate must be a whole number >= 1 (a multiple of the step), got {b.rate}",
+                                    file=file, field=f"components.{b.name}.rate")
+            self.by_name[b.name] = b
+        self.connections = list(connections)
+        self.constants = dict(constants or {})
+        self._check_connections()
+        self.order = self._order()
+        self._allocate()
+
+    # ---------- structure ----------
+    def _port(self, c: Connection, end: str) -> Port:
+        bname, pname = (c.src, c.src_port) if end == "src" else (c.dst, c.dst_port)
+        b = self.by_name.get(bname)
+        if b is None:
+            raise ConnectionError_(f"{c}: no block named '{bname}' (blocks: {', '.join(self.by_name)})",
+                                   file=self.file, field=c.where)
+        p = b.out_port(pname) if end == "src" else b.in_port(pname)
+        if p is None:
+            kind, have = ("output", b.outputs) if end == "src" else ("input", b.inputs)
+            other = b.in_port(pname) if end == "src" else b.out_port(pname)
+            hint = f" ('{pname}' is an {'input' if end == 'src' else 'output'})" if other else ""
+            raise ConnectionError_(f"{c}: block '{bname}' has no {kind} '{pname}'{hint} "
+                                   f"({kind}s: {', '.join(q.name for q in have) or 'none'})",
+                                   file=self.file, field=c.where)
+        return p
+
+    def _check_connections(self) -> None:
+        self.source: dict[tuple[str, str], tuple[str, str]] = {}
+        for c in self.connections:
+            sp, dp = self._port(c, "src"), self._port(c, "dst")
+            if sp.size != dp.size:
+                raise ConnectionError_(f"{c}: size mismatch: {c.src}.{c.src_port} has size {sp.size}, "
+                                       f"{c.dst}.{c.dst_port} expects {dp.size}", file=self.file, field=c.where)
+            if sp.unit and dp.unit and sp.unit != dp.unit:
+                raise ConnectionError_(f"{c}: unit mismatch: {c.src}.{c.src_port} is in '{sp.unit}', "
+                                       f"{c.dst}.{c.dst_port} expects '{dp.unit}'", file=self.file, field=c.where)
+            key = (c.dst, c.dst_port)
+            if key in self.source:
+                prev = self.source[key]
+                raise ConnectionError_(f"{c}: input {c.dst}.{c.dst_port} is already connected to "
+                                       f"{prev[0]}.{prev[1]}", file=self.file, field=c.where)
+            if key in self.constants:
+                raise ConnectionError_(f"{c}: input {c.dst}.{c.dst_port} is connected and also given a "
+                                       f"constant value", file=self.file, field=c.where)
+            self.source[key] = (c.src, c.src_port)
+        for b in self.blocks:
+            for p in b.inputs:
+                key = (b.name, p.name)
+                if key not in self.source and key not in self.constants:
+                    raise ConnectionError_(
+                        f"input {b.name}.{p.name} (size {p.size}) is not connected; connect it "
+                        f"(\"block.port -> {b.name}.{p.name}\") or give it a value in "
+                        f"components.{b.name}.inputs", file=self.file, field="connections")
+        for (bn, pn), v in self.constants.items():
+            b = self.by_name.get(bn)
+            p = b.in_port(pn) if b else None
+            if p is None:
+                raise ConnectionError_(f"block '{bn}' has no input '{pn}'", file=self.file,
+                                       field=f"components.{bn}.inputs.{pn}")
+            arr = np.atleast_1d(np.asarray(v, dtype=float))
+            if arr.shape != (p.size,):
+                raise ConnectionError_(f"expected {p.size} values, got {arr.size}", file=self.file,
+                                       field=f"components.{bn}.inputs.{pn}")
+            self.constants[(bn, pn)] = arr
+
+    def _order(self) -> list[Block]:
+        # Port graph: output -> connected inputs; input -> outputs of the same block that depend on it.
+        def deps(b: Block, out: str) -> tuple[str, ...]:
+            return tuple(b.feedthrough.get(out, ()))
+
+        # Find an algebraic loop (a cycle through feedthrough) and name it.
+        succ: dict[str, list[str]] = {}
+        for (dst, dport), (src, sport) in self.source.items():
+            succ.setdefault(f"{src}.{sport}", []).append(f"{dst}.{dport}")
+        for b in self.blocks:
+            for p in b.outputs:
+                for u in deps(b, p.name):
+                    succ.setdefault(f"{b.name}.{u}", []).append(f"{b.name}.{p.name}")
+        cycle = _find_cycle(succ)
+        if cycle:
+            blocks = list(dict.fromkeys(n.split(".")[0] for n in cycle))
+            raise AlgebraicLoopError(
+                f"algebraic loop: {' -> '.join(cycle + [cycle[0]])}; every block on it "
+                f"({', '.join(blocks)}) passes its input to its output at the same instant. Break it "
+                f"with a block without direct feedthrough (e.g. a delay or a plant)",
+                file=self.file, field="connections")
+        # Block order: A before B when a feedthrough output of A feeds B.
+        edges: dict[str, set[str]] = {b.name: set() for b in self.blocks}
+        for (dst, dport), (src, sport) in self.source.items():
+            if deps(self.by_name[src], sport) and src != dst:
+                edges[src].add(dst)
+        order: list[Block] = []
+        indeg = {n: 0 for n in edges}
+        for a, bs in edges.items():
+            for b in bs:
+                indeg[b] += 1
+        ready = [b.name for b in self.blocks if indeg[b.name] == 0]  # stable: scenario order
+        while ready:
+            n = ready.pop(0)
+            order.append(self.by_name[n])
+            for m in sorted(edges[n], key=[b.name for b in self.blocks].index):
+                indeg[m] -= 1
+                if indeg[m] == 0:
+                    ready.append(m)
+        if len(order) != len(self.blocks):
+            left = [n for n, d in indeg.items() if d > 0]
+            raise AlgebraicLoopError(
+                f"blocks {', '.join(left)} feed each other's feedthrough outputs and cannot be "
+                f"ordered within a step", file=self.file, field="connections")
+        return order
+
+    def _allocate(self) -> None:
+        vals: list[Any] = []
+        self.slot: dict[tuple[str, str], int] = {}
+        for b in self.blocks:
+            for p in b.outputs:
+                self.slot[(b.name, p.name)] = len(vals)
+                vals.append(np.zeros(p.size))
+        self.n_outputs = len(vals)
+        const_slot: dict[tuple[str, str], int] = {}
+        for key, v in self.constants.items():
+            const_slot[key] = len(vals)
+            vals.append(v)
+        self.vals = vals
+        for b in self.blocks:
+            ins = []
+            for p in b.inputs:
+                key = (b.name, p.name)
+                ins.append(self.slot[self.source[key]] if key in self.source else const_slot[key])
+            b.bind(vals, ins, [self.slot[(b.name, p.name)] for p in b.outputs])
+
+    def signals(self) -> list[tuple[str, Port]]:
+        """Every output port as ("block.port", Port), in block order."""
+        return [(f"{b.name}.{p.name}", p) for b in self.blocks for p in b.outputs]
+
+    # ---------- running ----------
+    def run(self, t_end: float, *, t0: float = 0.0, recorder: Recorder | None = None,
+            record_every: int = 1, progress: Callable[[float], None] | None = None,
+            diverge_bound: float = 1e6, check_every: int = 100) -> RunStats:
+        """Run from t0 to t_end (rounded to the step grid). Always closes the blocks and the
+        recorder; a diverged loop is reported in the returned stats, not raised."""
+        h = self.h
+        if not (t_end >= t0):
+            raise ScenarioError(f"end time must be >= {t0}, got {t_end}", file=self.file, field="simulation.t_end")
+        n_steps = int(round((t_end - t0) / h))
+        stats = RunStats()
+        vals = self.vals
+        rec_get = None
+        if recorder is not None:
+            slots = [self.slot[tuple(n.split(".", 1))] for n in recorder.names]
+            rec_get = itemgetter(*slots) if len(slots) > 1 else (lambda v, s=slots[0]: (v[s],))
+        rates = [b.rate for b in self.blocks]
+        uniform = all(r == 1 for r in rates)
+        io = [(b.io, b.rate) for b in self.order]
+        adv = [(b.advance, b.rate) for b in self.blocks]
+        ref = [(b.refresh, b.rate) for b in self.blocks if self._needs_refresh(b)]
+        io_f = [f for f, _ in io]
+        adv_f = [f for f, _ in adv]
+        ref_f = [f for f, _ in ref]
+        check_slots = list(range(self.n_outputs))
+        wall0 = _time.perf_counter()
+        k = 0
+        t = t0
+        started: list[Block] = []
+        try:
+            for b in self.blocks:
+                b.start(t0)
+                started.append(b)
+            if progress is None:
+                progress_every = n_steps + 1
+            else:
+                progress_every = max(1, min(n_steps // 200 + 1, int(0.05 / h) + 1))
+            rec_n = recorder.chunk if recorder else 0
+            while True:
+                t = t0 + k * h
+                if uniform:
+                    for f in io_f:
+                        f(t)
+                else:
+                    for f, m in io:
+                        if k % m == 0:
+                            f(t)
+                if recorder is not None and k % record_every == 0:
+                    i = recorder.n
+                    recorder.t[i] = t
+                    np.concatenate(rec_get(vals), out=recorder.data[i, :recorder.width])
+                    recorder.n = i + 1
+                    if i + 1 == rec_n:
+                        recorder.flush()
+                if k % check_every == 0 or k == n_steps:
+                    self._check(t, check_slots, diverge_bound)
+                if k == n_steps:
+                    break
+                if uniform:
+                    for f in adv_f:
+                        f(t, h)
+                    k += 1
+                    t1 = t0 + k * h
+                    for f in ref_f:
+                        f(t1)
+                else:
+                    for (f, m), b in zip(adv, self.blocks):
+                        if k % m == 0:
+                            f(t, m * h)
+                    k += 1
+                    t1 = t0 + k * h
+                    for f, m in ref:
+                        if k % m == 0:
+                            f(t1)
+                if k % progress_every == 0:
+                    progress(t1)  # type: ignore[misc]
+            stats.status = "completed"
+        except DivergedError as exc:
+            stats.status, stats.message = "diverged", str(exc)
+        except KeyboardInterrupt:
+            stats.status, stats.message = "interrupted", f"interrupted at t = {t:.6g} s"
+            raise
+        except CosimError as exc:
+            if self._nonfinite():
+                stats.status = "diverged"
+                stats.message = f"diverged at t = {t:.6g} s ({exc})"
+            else:
+                stats.status, stats.message = "failed", str(exc)
+                raise
+        except Exception as exc:  # a Python block failed: say which, and whether the loop blew up first
+            blk = _failing_block(exc, self.blocks)
+            if self._nonfinite() or isinstance(exc, (OverflowError, FloatingPointError)):
+                stats.status = "diverged"
+                stats.message = (f"diverged at t = {t:.6g} s"
+                                 + (f" (block '{blk.name}': {type(exc).__name__}: {exc})" if blk else ""))
+            else:
+                stats.status = "failed"
+                who = f"block '{blk.name}'" if blk else "the run"
+                stats.message = f"{who} failed at t = {t:.6g} s: {type(exc).__name__}: {exc}"
+                raise RunError(stats.message) from exc
+        finally:
+            stats.steps, stats.t_end = k, t
+            stats.wall_time = _time.perf_counter() - wall0
+            try:
+                if recorder is not None:
+                    recorder.close()
+            finally:
+                for b in reversed(started):
+                    b.close()
+        return stats
+
+    def _needs_refresh(self, b: Block) -> bool:
+        """A block's state outputs must be published after its step, unless the block also has
+        feedthrough outputs and every reader of its state outputs runs after its ``io`` (which
+        publishes all of its outputs again)."""
+        if not b.state_outputs:
+            return False
+        if not b.feedthrough_outputs:
+            return True
+        pos = {blk.name: i for i, blk in enumerate(self.order)}
+        state = {b.outputs[i].name for i in b.state_outputs}
+        for (dst, _), (src, sport) in self.source.items():
+            if src == b.name and sport in state and pos[dst] <= pos[b.name]:
+                return True
+        return False
+
+    def _nonfinite(self) -> bool:
+        return any(not np.all(np.isfinite(v)) for v in self.vals)
+
+    def _check(self, t: float, slots, bound: float) -> None:
+        vals = self.vals
+        for s in slots:
+            m = np.max(np.abs(vals[s]))
+            if not m < bound:
+                name = next(f"{b}.{p}" for (b, p), i in self.slot.items() if i == s)
+                what = "is not finite" if not math.isfinite(m) else f"exceeds {bound:g} in magnitude"
+                b, p = name.split(".")
+                raise DivergedError(f"diverged at t = {t:.6g} s: {name} {what}", time=t, block=b, port=p)
+
+
+def _find_cycle(succ: dict[str, list[str]]) -> list[str] | None:
+    color: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(n: str) -> list[str] | None:
+        color[n] = 1
+        stack.append(n)
+        for m in succ.get(n, ()):
+            c = color.get(m, 0)
+            if c == 1:
+                return stack[stack.index(m):]
+            if c == 0:
+                found = visit(m)
+                if found:
+                    return found
+        stack.pop()
+        color[n] = 2
+        return None
+
+    for n in sorted(succ):
+        if color.get(n, 0) == 0:
+            found = visit(n)
+            if found:
+                return found
+    return None
+
+
+def _failing_block(exc: BaseException, blocks: Sequence[Block]) -> Block | None:
+    tb = exc.__traceback__
+    found = None
+    ids = {id(b) for b in blocks}
+    while tb is not None:
+        s = tb.tb_frame.f_locals.get("self")
+        if s is not None and id(s) in ids:
+            found = s
+        tb = tb.tb_next
+    return found

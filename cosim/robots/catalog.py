@@ -1,0 +1,25 @@
+"""Dynamics models by name, as controllers and plants name them in scenarios.
+
+``slotine_li_2link`` is the closed-form arm in the paper's parameters a1..a4 (so that adaptation
+gains and estimates read as in Slotine & Li). Any other name is a shipped or file description
+loaded by :func:`cosim.robots.load` and reduced to its base parameters.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+from ..errors import UserError
+from .model import DynamicsModel
+
+
+@lru_cache(maxsize=None)
+def dynamics_model(name: str) -> DynamicsModel:
+    if name == "slotine_li_2link":
+        from .twolink import SlotineLi2Link
+        return SlotineLi2Link()
+    try:
+        from . import load  # the general serial-arm loader
+    except ImportError:  # pragma: no cover - during bring-up
+        raise UserError(f"unknown robot model '{name}' (known: slotine_li_2link)") from None
+    return load(name).base()

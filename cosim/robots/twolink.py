@@ -1,0 +1,113 @@
+"""The Slotine & Li two-link arm (Applied Nonlinear Control, Examples 9.1-9.2; REFERENCE.md §1).
+
+Horizontal plane, so g = 0. In the parameters a = (a1, a2, a3, a4) of Property 3:
+
+    D11 = a1 + 2 a3 cos q2 + 2 a4 sin q2,  D12 = D21 = a2 + a3 cos q2 + a4 sin q2,  D22 = a2
+    h   = a3 sin q2 - a4 cos q2,           C = [[-h dq2, -h (dq1 + dq2)], [h dq1, 0]]
+
+This C is the Christoffel one (eq. 18): dD/dt - 2C is skew. Written with scalars, not numpy
+matrix calls, because the controller evaluates it every step and 2 x 2 numpy calls cost more than
+the arithmetic.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True, kw_only=True)
+class SlotineLiParams:
+    """Physical parameters (SI). ``delta_e`` in rad."""
+
+    m1: float = 1.0
+    l1: float = 1.0
+    me: float = 2.0
+    delta_e: float = math.radians(30.0)
+    I1: float = 0.12
+    lc1: float = 0.5
+    Ie: float = 0.25
+    lce: float = 0.6
+
+    def a(self) -> np.ndarray:
+        p = self
+        return np.array([
+            p.I1 + p.m1 * p.lc1 ** 2 + p.Ie + p.me * p.lce ** 2 + p.me * p.l1 ** 2,
+            p.Ie + p.me * p.lce ** 2,
+            p.me * p.l1 * p.lce * math.cos(p.delta_e),
+            p.me * p.l1 * p.lce * math.sin(p.delta_e),
+        ])
+
+
+@dataclass
+class SlotineLi2Link:
+    """Closed-form dynamics of the two-link arm, parametrised by a1..a4 (the base parameters)."""
+
+    params: SlotineLiParams = field(default_factory=SlotineLiParams)
+    name: str = "slotine_li_2link"
+    n: int = 2
+    param_names: tuple[str, ...] = ("a1", "a2", "a3", "a4")
+
+    def __post_init__(self) -> None:
+        self.theta = self.params.a()
+
+    def inertia(self, q, theta=None):
+        a1, a2, a3, a4 = self.theta if theta is None else theta
+        c2, s2 = math.cos(q[1]), math.sin(q[1])
+        d12 = a2 + a3 * c2 + a4 * s2
+        return np.array([[a1 + 2.0 * a3 * c2 + 2.0 * a4 * s2, d12], [d12, a2]])
+
+    def coriolis(self, q, dq, theta=None):
+        _, _, a3, a4 = self.theta if theta is None else theta
+        h = a3 * math.sin(q[1]) - a4 * math.cos(q[1])
+        return np.array([[-h * dq[1], -h * (dq[0] + dq[1])], [h * dq[0], 0.0]])
+
+    def gravity(self, q, theta=None):
+        return np.zeros(2)
+
+    def inverse_dynamics(self, q, dq, ddq, theta=None):
+        return self.regressor(q, dq, dq, ddq) @ (self.theta if theta is None else theta)
+
+    def forward_dynamics(self, q, dq, tau, theta=None):
+        """q'' = D^-1 (tau - C dq - g), by Cramer's rule on the 2 x 2 system."""
+        a1, a2, a3, a4 = self.theta if theta is None else theta
+        c2, s2 = math.cos(q[1]), math.sin(q[1])
+        d11 = a1 + 2.0 * a3 * c2 + 2.0 * a4 * s2
+        d12 = a2 + a3 * c2 + a4 * s2
+        h = a3 * s2 - a4 * c2
+        dq1, dq2 = dq[0], dq[1]
+        b1 = tau[0] + h * dq2 * dq1 + h * (dq1 + dq2) * dq2
+        b2 = tau[1] - h * dq1 * dq1
+        det = d11 * a2 - d12 * d12
+        return np.array([(a2 * b1 - d12 * b2) / det, (d11 * b2 - d12 * b1) / det])
+
+    def regressor(self, q, dq, v, a):
+        """Y(q, dq, v, a) with Y @ (a1..a4) = D(q) a + C(q, dq) v."""
+        c2, s2 = math.cos(q[1]), math.sin(q[1])
+        dq1, dq2 = dq[0], dq[1]
+        v1, v2 = v[0], v[1]
+        a1_, a2_ = a[0], a[1]
+        # C v = h * [-(dq2 v1 + (dq1 + dq2) v2), dq1 v1], h = a3 s2 - a4 c2
+        cv1 = -(dq2 * v1 + (dq1 + dq2) * v2)
+        cv2 = dq1 * v1
+        return np.array([
+            [a1_, a2_, 2.0 * c2 * a1_ + c2 * a2_ + s2 * cv1, 2.0 * s2 * a1_ + s2 * a2_ - c2 * cv1],
+            [0.0, a1_ + a2_, c2 * a1_ + s2 * cv2, s2 * a1_ - c2 * cv2],
+        ])
+
+    # Drawing only: link 2 is drawn to its tip at twice its centre of mass distance, along the
+    # offset angle delta_e of the end effector's centre of mass.
+    def link_points(self, q):
+        q = np.atleast_2d(q)
+        p = self.params
+        l2 = 2.0 * p.lce
+        x1 = p.l1 * np.cos(q[:, 0])
+        y1 = p.l1 * np.sin(q[:, 0])
+        ang = q[:, 0] + q[:, 1] + p.delta_e
+        x2 = x1 + l2 * np.cos(ang)
+        y2 = y1 + l2 * np.sin(ang)
+        z = np.zeros_like(x1)
+        return np.stack([np.stack([z, z, z], -1), np.stack([x1, y1, z], -1),
+                         np.stack([x2, y2, z], -1)], axis=1)

@@ -1,0 +1,179 @@
+"""Load a scenario, build its blocks and master, run it, and return a :class:`Result`.
+
+This is what ``cosim run`` and :func:`cosim.run` call. A scenario that does not validate raises
+:class:`ScenarioError` before any output file exists. A run that fails or diverges midway still
+closes every FMU and flushes the Rerun log up to the failure.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import time as _time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .block import Block
+from .errors import ScenarioError
+from .master import Master, Recorder, RunStats
+from .results import MemorySink, MetricsSink, Result
+from .scenario import Scenario, build_block, load
+
+
+@dataclass
+class Built:
+    scenario: Scenario
+    blocks: list[Block]
+    master: Master
+    roles: dict[str, str]
+    theta_true: np.ndarray | None
+    arm_fk: Callable[[np.ndarray], np.ndarray] | None
+    theta_names: tuple[str, ...] | None
+
+
+def build(scn: Scenario) -> Built:
+    """Instantiate every component and the master; validates ports, connections and loops."""
+    blocks: list[Block] = []
+    try:
+        for spec in scn.components:
+            blocks.append(build_block(spec, scn.file))
+        constants = {(spec.name, k): v for spec in scn.components for k, v in spec.inputs.items()}
+        master = Master(blocks, scn.connections, scn.step, constants=constants, file=scn.file)
+    except BaseException:
+        for b in blocks:
+            b.close()
+        raise
+    roles = _roles(scn, master)
+    theta_true, theta_names, fk = _extras(scn, master, roles)
+    return Built(scn, blocks, master, roles, theta_true, fk, theta_names)
+
+
+def _roles(scn: Scenario, master: Master) -> dict[str, str]:
+    """Which signals are q, q_d, tau and theta_hat, for metrics and the viewer layout."""
+    lg = scn.logging
+    names = {n for n, _ in master.signals()}
+    roles: dict[str, str] = {}
+    for role, given, guesses in (
+        ("q", lg.q, ["robot.q"] + [n for n in sorted(names) if n.endswith(".q")
+                                  and not n.startswith(("controller.", "reference."))]),
+        ("q_d", lg.q_d, ["reference.q_d"]),
+        ("tau", lg.tau, ["controller.tau"]),
+        ("theta_hat", lg.theta_hat, ["controller.theta_hat"]),
+    ):
+        if given is not None:
+            if given not in names:
+                raise ScenarioError(f"no output port '{given}' (outputs: {', '.join(sorted(names))})",
+                                    file=scn.file, field=f"logging.{role}")
+            roles[role] = given
+        else:
+            hit = next((g for g in guesses if g in names), None)
+            if hit:
+                roles[role] = hit
+    return roles
+
+
+def _extras(scn: Scenario, master: Master, roles: dict[str, str]):
+    """The true parameters to show beside the estimates, and forward kinematics for the 3D view."""
+    ctrl = master.by_name.get("controller")
+    robot_model = getattr(ctrl, "robot", None)
+    lg = scn.logging
+    if lg.arm_model:
+        from .robots.catalog import dynamics_model
+        try:
+            robot_model = dynamics_model(lg.arm_model)
+        except Exception as exc:
+            raise ScenarioError(str(exc), file=scn.file, field="logging.arm_model") from None
+    theta_true = lg.theta_true
+    names = None
+    if "theta_hat" in roles:
+        p = master.by_name[roles["theta_hat"].split(".")[0]].out_port(roles["theta_hat"].split(".")[1]).size
+        if theta_true is None:
+            plant = master.by_name.get(roles.get("q", "").split(".")[0])
+            cand = plant.true_parameters().get("theta") if plant is not None else None
+            if cand is None and robot_model is not None:
+                cand = robot_model.theta
+            theta_true = cand
+        if theta_true is not None and np.size(theta_true) != p:
+            if lg.theta_true is not None:
+                raise ScenarioError(f"expected {p} values (one per estimate), got {np.size(theta_true)}",
+                                    file=scn.file, field="logging.theta_true")
+            theta_true = None
+        if robot_model is not None and len(getattr(robot_model, "param_names", ())) == p:
+            names = tuple(robot_model.param_names)
+    fk = getattr(robot_model, "link_points", None)
+    return theta_true, names, fk
+
+
+def default_rrd_path(scn: Scenario, out_dir: str | Path | None) -> Path:
+    base = Path(out_dir) if out_dir is not None else Path(scn.logging.dir)
+    if scn.logging.file:
+        return base / scn.logging.file
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    p = base / f"{scn.name}_{stamp}.rrd"
+    i = 1
+    while p.exists():
+        p = base / f"{scn.name}_{stamp}_{i}.rrd"
+        i += 1
+    return p
+
+
+def run(path: str | Path, t_end: float | None = None, step: float | None = None,
+        overrides: dict[str, Any] | None = None, *, out_dir: str | Path | None = None,
+        log: bool | None = None, spawn: bool = False, connect: str | None = None,
+        keep: bool = True, progress: Callable[[float], None] | None = None,
+        on_start: Callable[[Built, Path | None], None] | None = None) -> Result:
+    """Run a scenario file.
+
+    ``overrides`` maps dotted field paths to values (``{"controller.params.Lambda": [10, 10]}``);
+    ``log=False`` writes no .rrd (``None``: as the scenario's ``logging.enabled`` says);
+    ``keep=False`` keeps no signals in memory (only metrics), for long runs.
+    """
+    scn = load(path, overrides, t_end=t_end, step=step)
+    built = build(scn)
+    master = built.master
+    sig = master.signals()
+    names, sizes = [n for n, _ in sig], [p.size for _, p in sig]
+    # columns for metrics
+    offs = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+    col = {n: slice(int(offs[i]), int(offs[i + 1])) for i, n in enumerate(names)}
+    r = built.roles
+    metrics = MetricsSink(col.get(r.get("q", "")), col.get(r.get("q_d", "")), col.get(r.get("tau", "")))
+    mem = MemorySink() if keep else None
+    sinks: list[Any] = [metrics] + ([mem] if mem else [])
+    do_log = scn.logging.enabled if log is None else log
+    rrd: Path | None = None
+    rlog = None
+    try:
+        if do_log or spawn or connect:
+            from .log import open_run_log
+            rrd = default_rrd_path(scn, out_dir) if do_log else None
+            rlog = open_run_log(built, sig, rrd, spawn=spawn, connect=connect)
+            sinks.append(rlog)
+        if on_start:
+            on_start(built, rrd)
+        recorder = Recorder(names, sizes, sinks, chunk=scn.logging.chunk_rows)
+        wall0 = _time.perf_counter()
+        stats: RunStats = master.run(scn.t_end, t0=scn.t_start, recorder=recorder,
+                                     record_every=scn.logging.every, progress=progress,
+                                     diverge_bound=scn.diverge_bound)
+        wall = _time.perf_counter() - wall0
+    except BaseException as exc:
+        if rlog is not None:
+            rlog.event_and_close(f"run stopped: {type(exc).__name__}: {exc}", "ERROR")
+        raise
+    if rlog is not None:
+        if stats.status != "completed":
+            rlog.event_and_close(stats.message, "WARN")
+        else:
+            rlog.close()
+    m = metrics.metrics()
+    sim_time = stats.t_end - scn.t_start
+    m["wall_time"] = wall
+    m["sim_time"] = sim_time
+    m["real_time_factor"] = sim_time / wall if wall > 0 else float("inf")
+    m["steps"] = stats.steps
+    t, data = mem.arrays(recorder.width) if mem else (np.zeros(0), np.zeros((0, recorder.width)))
+    return Result(scenario=scn.name, time=t, data=data, columns=col, metrics=m, status=stats.status,
+                  message=stats.message, rrd=rrd, roles=dict(r))

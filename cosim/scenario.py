@@ -1,0 +1,329 @@
+"""Scenario files: what is composed and how (TOML, data only; a scenario never runs code).
+
+::
+
+    # Slotine & Li, Example 9.2: adaptive tracking of a two-link arm      <- what it reproduces
+    [scenario]
+    name = "slotine_li_2link"
+
+    [simulation]
+    t_end = 10.0            # s
+    step = 1e-3             # communication step h, s
+
+    [components.robot]      # a plant subsystem: an FMU ...
+    fmu = "slotine_li_2link"          # a model of fmus/ (built on demand) or a path to a .fmu
+    # block = "slotine_li_2link"      # ... or a Python block from the registry (swap by editing this)
+    params = { n_substeps = 10 }
+
+    [controller]            # the block named "controller"
+    block = "slotine_li"
+    params = { Lambda = [20, 20], K_D = [100, 100], Gamma_inv = [0.03, 0.05, 0.1, 0.3] }
+
+    [reference]             # the block named "reference": a trajectory generator
+    generator = "cosine"
+    params = { amplitude = [0.5236, 0.7854], frequency = 1.0 }
+
+    connections = ["robot.q -> controller.q", ...]       # top level, before the tables
+
+    [logging]
+    dir = "runs"            # where the .rrd goes
+
+Every field is checked before anything runs; a problem raises :class:`ScenarioError` naming the
+file, the field path and what was expected.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import registry
+from .block import Block
+from .errors import BuildError, ScenarioError, UserError
+from .master import Connection
+from .params import Vector, convert, parse
+
+TOP_KEYS = {"scenario", "simulation", "components", "controller", "reference", "connections", "logging"}
+COMPONENT_KEYS = {"fmu", "block", "generator", "params", "rate", "inputs", "ports", "fmi_version", "description"}
+SIM_KEYS = {"t_end", "step", "t_start", "diverge_bound"}
+LOG_KEYS = {"enabled", "dir", "file", "every", "q", "q_d", "tau", "theta_hat", "theta_true", "arm_model",
+            "chunk_rows"}
+
+
+@dataclass
+class ComponentSpec:
+    name: str
+    where: str                      # field path of its table, for messages
+    kind: str                       # "fmu" | "block"
+    ref: str                        # FMU path/model name, or registered block type
+    params: dict[str, Any] = field(default_factory=dict)
+    rate: int = 1
+    inputs: dict[str, Any] = field(default_factory=dict)
+    ports: dict[str, list[str]] = field(default_factory=dict)
+    fmi_version: int = 2
+
+
+@dataclass
+class LoggingSpec:
+    enabled: bool = True
+    dir: str = "runs"
+    file: str | None = None
+    every: int = 1
+    chunk_rows: int = 1000
+    q: str | None = None
+    q_d: str | None = None
+    tau: str | None = None
+    theta_hat: str | None = None
+    theta_true: np.ndarray | None = None
+    arm_model: str | None = None
+
+
+@dataclass
+class Scenario:
+    path: Path
+    name: str
+    description: str
+    text: str
+    t_end: float
+    step: float
+    t_start: float
+    diverge_bound: float
+    components: list[ComponentSpec]
+    connections: list[Connection]
+    logging: LoggingSpec
+
+    @property
+    def file(self) -> str:
+        return str(self.path)
+
+
+def _err(msg: str, file: str, where: str) -> ScenarioError:
+    return ScenarioError(msg, file=file, field=where)
+
+
+def _table(v: Any, file: str, where: str) -> dict:
+    if not isinstance(v, dict):
+        raise _err(f"expected a table, got {type(v).__name__} {v!r}", file, where)
+    return v
+
+
+def _unknown(d: dict, allowed: set[str], file: str, where: str) -> None:
+    extra = sorted(set(d) - allowed)
+    if extra:
+        raise _err(f"unknown key '{extra[0]}' (allowed: {', '.join(sorted(allowed))})", file,
+                   f"{where}.{extra[0]}" if where else extra[0])
+
+
+_KIND_KEYS = {"fmu", "block", "generator"}
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value: TOML syntax (``1e-3``, ``[20, 20]``, ``true``, ``"x"``), else a bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(data: dict, overrides: dict[str, Any] | None, file: str) -> dict:
+    """Set dotted paths (``controller.params.Lambda``) in the raw data before validation."""
+    data = copy.deepcopy(data)
+    for path, value in (overrides or {}).items():
+        keys = path.split(".")
+        if not all(keys):
+            raise _err(f"bad override path {path!r}", file, path)
+        d = data
+        for k in keys[:-1]:
+            nxt = d.setdefault(k, {})
+            if not isinstance(nxt, dict):
+                raise _err(f"cannot set {path!r}: '{k}' is not a table", file, path)
+            d = nxt
+        d[keys[-1]] = parse_value(value) if isinstance(value, str) else value
+        if keys[-1] in _KIND_KEYS:  # swapping what a component is: the new kind replaces the old
+            for other in _KIND_KEYS - {keys[-1]}:
+                d.pop(other, None)
+    return data
+
+
+def read(path: str | Path) -> tuple[dict, str]:
+    p = Path(path)
+    if not p.exists():
+        raise ScenarioError("no such file", file=str(p))
+    if p.is_dir():
+        raise ScenarioError("is a folder, expected a scenario .toml file", file=str(p))
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"cannot read: {exc}", file=str(p)) from None
+    try:
+        return tomllib.loads(text), text
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"not valid TOML: {exc}", file=str(p)) from None
+
+
+def load(path: str | Path, overrides: dict[str, Any] | None = None, *,
+         t_end: float | None = None, step: float | None = None) -> Scenario:
+    """Read and validate a scenario file (structure only; blocks are built by :func:`build`)."""
+    path = Path(path)
+    raw, text = read(path)
+    f = str(path)
+    ov = dict(overrides or {})
+    if t_end is not None:
+        ov["simulation.t_end"] = t_end
+    if step is not None:
+        ov["simulation.step"] = step
+    data = apply_overrides(raw, ov, f)
+    _unknown(data, TOP_KEYS, f, "")
+
+    meta = _table(data.get("scenario", {}), f, "scenario")
+    _unknown(meta, {"name", "description"}, f, "scenario")
+    name = convert(meta.get("name", path.stem), str, "scenario.name", f)
+    description = convert(meta.get("description", ""), str, "scenario.description", f)
+
+    if "simulation" not in data:
+        raise _err("missing table [simulation] (with t_end and step)", f, "simulation")
+    sim = _table(data["simulation"], f, "simulation")
+    _unknown(sim, SIM_KEYS, f, "simulation")
+    for k in ("t_end", "step"):
+        if k not in sim:
+            raise _err(f"missing '{k}' (seconds)", f, f"simulation.{k}")
+    t_end_v = convert(sim["t_end"], float, "simulation.t_end", f)
+    step_v = convert(sim["step"], float, "simulation.step", f)
+    t_start = convert(sim.get("t_start", 0.0), float, "simulation.t_start", f)
+    bound = convert(sim.get("diverge_bound", 1e6), float, "simulation.diverge_bound", f)
+    if step_v <= 0:
+        raise _err(f"step must be > 0, got {step_v}", f, "simulation.step")
+    if t_end_v < 0:
+        raise _err(f"end time must be >= 0, got {t_end_v}", f, "simulation.t_end")
+    if t_end_v < t_start:
+        raise _err(f"end time {t_end_v} is before the start time {t_start}", f, "simulation.t_end")
+    n = (t_end_v - t_start) / step_v
+    if abs(n - round(n)) > 1e-6 * max(1.0, n):
+        raise _err(f"t_end - t_start = {t_end_v - t_start} is not a whole number of steps of {step_v}",
+                   f, "simulation.t_end")
+    if bound <= 0:
+        raise _err("diverge_bound must be > 0", f, "simulation.diverge_bound")
+
+    comps: list[ComponentSpec] = []
+    comp_tables = _table(data.get("components", {}), f, "components")
+    entries = [(n_, f"components.{n_}", t) for n_, t in comp_tables.items()]
+    for role in ("controller", "reference"):
+        if role in data:
+            if role in comp_tables:
+                raise _err(f"'{role}' is given both as [{role}] and [components.{role}]", f, role)
+            entries.append((role, role, data[role]))
+    if not entries:
+        raise _err("no components: add [components.NAME] tables, [controller] and [reference]", f, "components")
+    for cname, where, tbl in entries:
+        comps.append(_component(cname, where, tbl, path, f))
+
+    conns_raw = data.get("connections", [])
+    if not isinstance(conns_raw, list) or not all(isinstance(c, str) for c in conns_raw):
+        raise _err('expected a list of strings "block.port -> block.port"', f, "connections")
+    conns = [Connection.parse(c, f"connections[{i}]", f) for i, c in enumerate(conns_raw)]
+    seen: dict[str, int] = {}
+    for i, c in enumerate(conns):
+        if str(c) in seen:
+            raise ScenarioError(f"duplicate connection {c} (also connections[{seen[str(c)]}])",
+                                file=f, field=f"connections[{i}]")
+        seen[str(c)] = i
+
+    lg = _table(data.get("logging", {}), f, "logging")
+    _unknown(lg, LOG_KEYS, f, "logging")
+    log = LoggingSpec()
+    for k, tp in (("enabled", bool), ("dir", str), ("file", str), ("every", int), ("chunk_rows", int),
+                  ("q", str), ("q_d", str), ("tau", str), ("theta_hat", str), ("arm_model", str),
+                  ("theta_true", Vector)):
+        if k in lg:
+            setattr(log, k, convert(lg[k], tp, f"logging.{k}", f))
+    if log.every < 1:
+        raise _err("every must be >= 1", f, "logging.every")
+    if log.chunk_rows < 1:
+        raise _err("chunk_rows must be >= 1", f, "logging.chunk_rows")
+
+    return Scenario(path=path, name=name, description=description, text=text, t_end=t_end_v,
+                    step=step_v, t_start=t_start, diverge_bound=bound, components=comps,
+                    connections=conns, logging=log)
+
+
+def _component(name: str, where: str, tbl: Any, path: Path, f: str) -> ComponentSpec:
+    tbl = _table(tbl, f, where)
+    _unknown(tbl, COMPONENT_KEYS, f, where)
+    if not name.isidentifier():
+        raise _err("a block name must be a plain identifier (letters, digits, _)", f, where)
+    kinds = [k for k in ("fmu", "block", "generator") if k in tbl]
+    if len(kinds) != 1:
+        raise _err("give exactly one of 'fmu' (an FMU), 'block' (a Python block) or 'generator' "
+                   f"(a trajectory){'; got ' + ', '.join(kinds) if kinds else ''}", f, where)
+    kind = kinds[0]
+    ref = convert(tbl[kind], str, f"{where}.{kind}", f)
+    rate = tbl.get("rate", 1)
+    if isinstance(rate, bool) or not isinstance(rate, int) or rate < 1:
+        raise _err(f"rate must be a whole number >= 1 (the block steps every rate-th communication "
+                   f"step), got {rate!r}", f, f"{where}.rate")
+    params = _table(tbl.get("params", {}), f, f"{where}.params")
+    inputs = _table(tbl.get("inputs", {}), f, f"{where}.inputs")
+    ports = _table(tbl.get("ports", {}), f, f"{where}.ports")
+    fmi_version = tbl.get("fmi_version", 2)
+    if kind != "fmu":
+        for k in ("ports", "fmi_version"):
+            if k in tbl:
+                raise _err(f"'{k}' applies to FMUs only", f, f"{where}.{k}")
+    if fmi_version not in (2, 3):
+        raise _err(f"fmi_version must be 2 or 3, got {fmi_version!r}", f, f"{where}.fmi_version")
+    for pn, vs in ports.items():
+        if not isinstance(vs, list) or not vs or not all(isinstance(v, str) for v in vs):
+            raise _err("expected a list of FMU variable names", f, f"{where}.ports.{pn}")
+    for inp, v in inputs.items():
+        ok = (isinstance(v, (int, float)) and not isinstance(v, bool)) or (
+            isinstance(v, list) and v and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v))
+        if not ok:
+            raise _err("expected a number or a list of numbers (a constant input)", f, f"{where}.inputs.{inp}")
+    if kind == "fmu":
+        if not (ref.endswith(".fmu") or "/" in ref or "\\" in ref):
+            pass  # a model name of fmus/, resolved (built) in build()
+        else:
+            ref = str((path.parent / ref).resolve()) if not Path(ref).is_absolute() else ref
+    else:
+        cls = registry.get(ref)
+        if cls is None:
+            raise _err(f"unknown {'generator' if kind == 'generator' else 'block type'} '{ref}' "
+                       f"(known: {', '.join(registry.names())})", f, f"{where}.{kind}")
+    return ComponentSpec(name=name, where=where, kind="fmu" if kind == "fmu" else "block", ref=ref,
+                         params=params, rate=rate, inputs=inputs, ports=ports, fmi_version=fmi_version)
+
+
+def build_block(spec: ComponentSpec, file: str) -> Block:
+    """Instantiate one component (building a project FMU from ``fmus/`` if needed)."""
+    if spec.kind == "fmu":
+        from .fmu import FMUBlock
+        path = spec.ref
+        if not (path.endswith(".fmu") or "/" in path or "\\" in path):
+            from . import fmu_build
+            try:
+                path = str(fmu_build.resolve(path, spec.fmi_version))
+            except BuildError:
+                raise
+            except UserError as exc:
+                raise _err(str(exc), file, f"{spec.where}.fmu") from None
+        from .errors import FMUFileError
+        try:
+            return FMUBlock(spec.name, path, params=spec.params, ports=spec.ports, rate=spec.rate,
+                            where=spec.where, file=file)
+        except FMUFileError as exc:
+            raise _err(str(exc), file, f"{spec.where}.fmu") from None
+    cls = registry.get(spec.ref)
+    assert cls is not None
+    params = parse(cls.Params, spec.params, f"{spec.where}.params", file)
+    try:
+        return cls(spec.name, params, rate=spec.rate)
+    except UserError as exc:
+        raise _err(str(exc), file, f"{spec.where}.params") from None
+    except (ValueError, TypeError) as exc:
+        raise _err(str(exc), file, f"{spec.where}.params") from None
