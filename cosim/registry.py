@@ -20,6 +20,7 @@ _REGISTRY: dict[str, type[PythonBlock]] = {}
 _BUILTIN_MODULES = (
     "cosim.plants",
     "cosim.trajectories",
+    "cosim.signals",
     "controllers",
 )
 _loaded = False

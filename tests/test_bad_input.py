@@ -1,0 +1,180 @@
+"""Every invalid scenario gets one clear message (file, field, what was expected), exit code 2,
+no traceback, and no output file left behind."""
+
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from cosim.cli import main
+
+BASE = '''
+connections = [
+    "robot.q -> controller.q",
+    "robot.dq -> controller.dq",
+    "reference.q_d -> controller.q_d",
+    "reference.dq_d -> controller.dq_d",
+    "reference.ddq_d -> controller.ddq_d",
+    "controller.tau -> robot.tau",
+]
+[simulation]
+t_end = 0.1
+step = 1e-3
+[components.robot]
+block = "slotine_li_2link"
+[controller]
+block = "slotine_li"
+params = { Lambda = [20.0, 20.0], K_D = [100.0, 100.0] }
+[reference]
+generator = "cosine"
+[logging]
+dir = "runs"
+'''
+
+LOOP = '''
+connections = ["a.y -> b.u", "b.y -> a.u"]
+[simulation]
+t_end = 0.1
+step = 1e-3
+[components.a]
+block = "gain"
+params = { k = [2.0] }
+[components.b]
+block = "gain"
+params = { k = [0.5] }
+'''
+
+
+def sub(old, new):
+    def f(text):
+        assert old in text, old
+        return text.replace(old, new, 1)
+    return f
+
+
+def full(text):
+    return lambda _: text
+
+
+# (id, transform of BASE, [substrings the message must contain])
+CASES = [
+    ("toml-syntax", sub("t_end = 0.1", "t_end = = 0.1"), ["not valid TOML"]),
+    ("unknown-top-key", sub("[simulation]", "colour = 'red'\n[simulation]"), ["colour", "unknown key"]),
+    ("unknown-component-key", sub('block = "slotine_li_2link"', 'block = "slotine_li_2link"\nmass = 3'),
+     ["components.robot.mass", "unknown key"]),
+    ("step-type", sub("step = 1e-3", 'step = "fast"'), ["simulation.step", "expected a number"]),
+    ("step-zero", sub("step = 1e-3", "step = 0.0"), ["simulation.step", "must be > 0"]),
+    ("step-negative", sub("step = 1e-3", "step = -1e-3"), ["simulation.step", "must be > 0"]),
+    ("t-end-negative", sub("t_end = 0.1", "t_end = -1.0"), ["simulation.t_end", ">= 0"]),
+    ("t-end-missing", sub("t_end = 0.1", ""), ["simulation.t_end", "missing"]),
+    ("t-end-off-grid", sub("t_end = 0.1", "t_end = 0.10005"), ["simulation.t_end", "whole number of steps"]),
+    ("no-simulation", sub("[simulation]\nt_end = 0.1\nstep = 1e-3", ""), ["simulation", "missing table"]),
+    ("unknown-block-type", sub('block = "slotine_li"', 'block = "slotine_lee"'),
+     ["controller.block", "unknown block type 'slotine_lee'", "known:"]),
+    ("unknown-generator", sub('generator = "cosine"', 'generator = "square"'),
+     ["reference.generator", "unknown generator 'square'"]),
+    ("fmu-and-block", sub('block = "slotine_li_2link"', 'block = "slotine_li_2link"\nfmu = "x.fmu"'),
+     ["components.robot", "exactly one of"]),
+    ("unknown-port", sub('"robot.q -> controller.q"', '"robot.angle -> controller.q"'),
+     ["connections[0]", "has no output 'angle'", "outputs: q, dq, ddq"]),
+    ("unknown-block-in-connection", sub('"robot.q -> controller.q"', '"arm.q -> controller.q"'),
+     ["connections[0]", "no block named 'arm'"]),
+    ("bad-connection-syntax", sub('"robot.q -> controller.q"', '"robot.q => controller.q"'),
+     ["connections[0]", "block.port -> block.port"]),
+    ("size-mismatch", sub('"controller.tau -> robot.tau"', '"controller.theta_hat -> robot.tau"'),
+     ["connections[5]", "size mismatch", "size 4", "expects 2"]),
+    ("unit-mismatch", sub('"robot.q -> controller.q"', '"robot.dq -> controller.q"'),
+     ["connections[0]", "unit mismatch", "'rad/s'", "'rad'"]),
+    ("unconnected-input", sub('    "controller.tau -> robot.tau",\n', ""),
+     ["robot.tau", "not connected"]),
+    ("duplicate-connection", sub('"robot.q -> controller.q",', '"robot.q -> controller.q", "robot.q -> controller.q",'),
+     ["connections[1]", "duplicate connection"]),
+    ("input-connected-twice", sub('"robot.dq -> controller.dq"', '"robot.dq -> controller.dq", "reference.dq_d -> controller.dq"'),
+     ["connections[2]", "already connected"]),
+    ("algebraic-loop", full(LOOP), ["algebraic loop", "a.y", "b.u", "b.y", "a.u"]),
+    ("param-type", sub("Lambda = [20.0, 20.0]", 'Lambda = "big"'),
+     ["controller.params.Lambda", "expected a matrix"]),
+    ("param-unknown", sub("K_D = [100.0, 100.0]", "K_D = [100.0, 100.0], K_X = 1"),
+     ["controller.params.K_X", "unknown parameter"]),
+    ("gain-size", sub("Lambda = [20.0, 20.0]", "Lambda = [20.0, 20.0, 20.0]"),
+     ["controller.params", "Lambda must be 2 x 2"]),
+    ("gain-not-pd", sub("K_D = [100.0, 100.0]", "K_D = [-100.0, 100.0]"),
+     ["controller.params", "K_D must be positive definite"]),
+    ("rate-zero", sub('block = "slotine_li"', 'block = "slotine_li"\nrate = 0'),
+     ["controller.rate", "whole number >= 1"]),
+    ("logging-every", sub('dir = "runs"', 'dir = "runs"\nevery = 0'), ["logging.every", ">= 1"]),
+    ("logging-role", sub('dir = "runs"', 'dir = "runs"\nq = "robot.angle"'), ["logging.q", "no output port"]),
+    ("fmu-not-an-fmu", sub('block = "slotine_li_2link"', 'fmu = "notes.fmu"'),
+     ["components.robot.fmu", "not an FMU"]),
+    ("fmu-missing", sub('block = "slotine_li_2link"', 'fmu = "missing.fmu"'),
+     ["components.robot.fmu", "no such file"]),
+    ("fmu-zip-slip", sub('block = "slotine_li_2link"', 'fmu = "evil.fmu"'),
+     ["components.robot.fmu", "points outside", "refused"]),
+    ("fmu-no-model-description", sub('block = "slotine_li_2link"', 'fmu = "empty.fmu"'),
+     ["components.robot.fmu", "no modelDescription.xml"]),
+]
+
+
+@pytest.fixture
+def workdir(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "notes.fmu").write_text("this is a text file, not a ZIP archive")
+    with zipfile.ZipFile(tmp_path / "evil.fmu", "w") as z:
+        z.writestr("modelDescription.xml", "<fmiModelDescription/>")
+        z.writestr("../../outside.txt", "escape")
+    with zipfile.ZipFile(tmp_path / "empty.fmu", "w") as z:
+        z.writestr("readme.txt", "nothing")
+    return tmp_path
+
+
+def _run_cli(args, capsys):
+    rc = main(args)
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def test_table_has_enough_cases():
+    assert len(CASES) >= 20
+
+
+def test_base_scenario_is_valid(workdir, capsys):
+    p = workdir / "s.toml"
+    p.write_text(BASE)
+    rc, out, err = _run_cli(["check", str(p)], capsys)
+    assert rc == 0, err
+
+
+@pytest.mark.parametrize("cmd", ["check", "run"])
+@pytest.mark.parametrize("case_id, transform, needles", CASES, ids=[c[0] for c in CASES])
+def test_bad_scenario(workdir, capsys, cmd, case_id, transform, needles):
+    p = workdir / "bad.toml"
+    p.write_text(transform(BASE))
+    rc, out, err = _run_cli([cmd, str(p)], capsys)
+    assert rc == 2, (out, err)
+    assert "Traceback" not in err
+    lines = [l for l in err.strip().splitlines() if l]
+    assert len(lines) == 1, err            # one message
+    msg = lines[0]
+    assert str(p) in msg                   # names the file
+    for n in needles:
+        assert n in msg, f"{n!r} not in {msg!r}"
+    assert not (workdir / "runs").exists()  # nothing written
+    assert not (workdir.parent / "outside.txt").exists()
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["run", "nope.toml"], "nope.toml: no such file"),
+    (["run", "s.toml", "--set", "controller.params.Lambda"], "expected PATH=VALUE"),
+    (["run", "s.toml", "--set", "simulation.step=-1"], "simulation.step: step must be > 0"),
+    (["run", "s.toml", "--step", "0"], "simulation.step"),
+    (["run", "s.toml", "--t-end", "-2"], "simulation.t_end"),
+])
+def test_bad_command_line(workdir, capsys, args, needle):
+    (workdir / "s.toml").write_text(BASE)
+    rc, out, err = _run_cli(args, capsys)
+    assert rc == 2
+    assert needle in err
+    assert "Traceback" not in err
+    assert not (workdir / "runs").exists()
