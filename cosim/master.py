@@ -206,7 +206,7 @@ class Master:
             raise AlgebraicLoopError(
                 f"algebraic loop: {' -> '.join(cycle + [cycle[0]])}; every block on it "
                 f"({', '.join(blocks)}) passes its input to its output at the same instant. Break it "
-                f"with a block without direct feedthrough (a plant, or a "delay" block)",
+                f"with a block without direct feedthrough (a plant, or a 'delay' block)",
                 file=self.file, field="connections")
         # Block order: A before B when a feedthrough output of A feeds B.
         edges: dict[str, set[str]] = {b.name: set() for b in self.blocks}
