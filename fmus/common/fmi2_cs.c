@@ -1,0 +1,194 @@
+/* FMI 2.0 Co-Simulation interface, shared by every model: it checks the arguments and translates
+ * each call into model_common.c. Vector variables are the scalars q[1], q[2], ... with
+ * consecutive value references. Every function of fmi2Functions.h that a Co-Simulation importer
+ * may load is defined; those we do not support (FMU state, derivatives, Boolean and String
+ * variables) return fmi2Error with a message. */
+#include "fmi2Functions.h"
+#include "cosim_model.h"
+
+#include <string.h>
+
+static void log_fmi2(const Model *m, CosimStatus status, const char *category, const char *message) {
+    fmi2CallbackLogger logger = (fmi2CallbackLogger)m->fmi_logger;
+    if (!logger) return;
+    /* The FMI 2.0 logger takes a printf format; the message is already formatted, so double its
+     * '%' (importers such as FMPy format it again). */
+    char escaped[2048];
+    size_t j = 0;
+    for (const char *c = message; *c && j + 2 < sizeof escaped; c++) {
+        if (*c == '%') escaped[j++] = '%';
+        escaped[j++] = *c;
+    }
+    escaped[j] = '\0';
+    logger(m->fmi_env, m->instance_name, (fmi2Status)status, category, escaped);
+}
+
+#define MODEL(c) ((Model *)(c))
+#define CHECK_INSTANCE(c) do { if (!(c)) return fmi2Error; } while (0)
+
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+const char *fmi2GetVersion(void) { return fmi2Version; }
+
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
+                               const fmi2String categories[]) {
+    CHECK_INSTANCE(c);
+    MODEL(c)->logging_on = loggingOn;
+    return fmi2OK;
+}
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                              fmi2String fmuResourceLocation,
+                              const fmi2CallbackFunctions *functions, fmi2Boolean visible,
+                              fmi2Boolean loggingOn) {
+    fmi2CallbackLogger logger = functions ? functions->logger : NULL;
+    void *env = functions ? functions->componentEnvironment : NULL;
+    const char *name = instanceName ? instanceName : MODEL_IDENTIFIER;
+    if (fmuType != fmi2CoSimulation) {
+        if (logger) logger(env, name, fmi2Error, "logStatusError",
+                           "fmi2Instantiate: this FMU supports Co-Simulation only");
+        return NULL;
+    }
+    if (!fmuGUID || strcmp(fmuGUID, MODEL_TOKEN) != 0) {
+        if (logger) logger(env, name, fmi2Error, "logStatusError",
+                           "fmi2Instantiate: the GUID does not match the modelDescription.xml "
+                           "this binary was built with (" MODEL_TOKEN ")");
+        return NULL;
+    }
+    return cosim_new(name, log_fmi2, (void (*)(void))logger, env, loggingOn);
+}
+
+void fmi2FreeInstance(fmi2Component c) { cosim_free(MODEL(c)); }
+
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
+                               fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
+    CHECK_INSTANCE(c);
+    if (cosim_check_phase(MODEL(c), "fmi2SetupExperiment", PHASES(PHASE_INSTANTIATED)))
+        return fmi2Error;
+    MODEL(c)->time = startTime;
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
+    CHECK_INSTANCE(c);
+    if (cosim_check_phase(MODEL(c), "fmi2EnterInitializationMode", PHASES(PHASE_INSTANTIATED)))
+        return fmi2Error;
+    MODEL(c)->phase = PHASE_INITIALIZATION;
+    return fmi2OK;
+}
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+    CHECK_INSTANCE(c);
+    return (fmi2Status)cosim_exit_initialization(MODEL(c), "fmi2ExitInitializationMode");
+}
+
+fmi2Status fmi2Terminate(fmi2Component c) {
+    CHECK_INSTANCE(c);
+    if (cosim_check_phase(MODEL(c), "fmi2Terminate", PHASES(PHASE_STEP) | PHASES(PHASE_ERROR)))
+        return fmi2Error;
+    MODEL(c)->phase = PHASE_TERMINATED;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Reset(fmi2Component c) {
+    CHECK_INSTANCE(c);
+    cosim_reset(MODEL(c));
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
+    CHECK_INSTANCE(c);
+    return (fmi2Status)cosim_access(MODEL(c), "fmi2GetReal", VT_FLOAT64, false, false, vr, nvr,
+                                    value, nvr);
+}
+
+fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          fmi2Integer value[]) {
+    CHECK_INSTANCE(c);
+    return (fmi2Status)cosim_access(MODEL(c), "fmi2GetInteger", VT_INT32, false, false, vr, nvr,
+                                    value, nvr);
+}
+
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                       const fmi2Real value[]) {
+    CHECK_INSTANCE(c);
+    return (fmi2Status)cosim_access(MODEL(c), "fmi2SetReal", VT_FLOAT64, true, false, vr, nvr,
+                                    (void *)value, nvr);
+}
+
+fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Integer value[]) {
+    CHECK_INSTANCE(c);
+    return (fmi2Status)cosim_access(MODEL(c), "fmi2SetInteger", VT_INT32, true, false, vr, nvr,
+                                    (void *)value, nvr);
+}
+
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
+                      fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
+    CHECK_INSTANCE(c);
+    return (fmi2Status)cosim_do_step(MODEL(c), "fmi2DoStep", currentCommunicationPoint,
+                                     communicationStepSize);
+}
+
+/* ---- not supported: fmi2Error with a message ------------------------------------------------- */
+
+static fmi2Status unsupported(fmi2Component c, const char *fn) {
+    CHECK_INSTANCE(c);
+    return (fmi2Status)cosim_log(MODEL(c), COSIM_ERROR, "%s is not supported by this FMU", fn);
+}
+
+fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          fmi2Boolean value[]) { return unsupported(c, "fmi2GetBoolean"); }
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                         fmi2String value[]) { return unsupported(c, "fmi2GetString"); }
+fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Boolean value[]) { return unsupported(c, "fmi2SetBoolean"); }
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                         const fmi2String value[]) { return unsupported(c, "fmi2SetString"); }
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+    return unsupported(c, "fmi2GetFMUstate");
+}
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
+    return unsupported(c, "fmi2SetFMUstate");
+}
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+    return unsupported(c, "fmi2FreeFMUstate");
+}
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
+    return unsupported(c, "fmi2SerializedFMUstateSize");
+}
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[],
+                                 size_t size) { return unsupported(c, "fmi2SerializeFMUstate"); }
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
+                                   fmi2FMUstate *FMUstate) {
+    return unsupported(c, "fmi2DeSerializeFMUstate");
+}
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[],
+                                        size_t nUnknown, const fmi2ValueReference vKnown_ref[],
+                                        size_t nKnown, const fmi2Real dvKnown[],
+                                        fmi2Real dvUnknown[]) {
+    return unsupported(c, "fmi2GetDirectionalDerivative");
+}
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                       const fmi2Integer order[], const fmi2Real value[]) {
+    return unsupported(c, "fmi2SetRealInputDerivatives");
+}
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                        const fmi2Integer order[], fmi2Real value[]) {
+    return unsupported(c, "fmi2GetRealOutputDerivatives");
+}
+fmi2Status fmi2CancelStep(fmi2Component c) { return unsupported(c, "fmi2CancelStep"); }
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
+    return unsupported(c, "fmi2GetStatus");
+}
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
+    return unsupported(c, "fmi2GetRealStatus");
+}
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
+    return unsupported(c, "fmi2GetIntegerStatus");
+}
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
+    return unsupported(c, "fmi2GetBooleanStatus");
+}
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
+    return unsupported(c, "fmi2GetStringStatus");
+}

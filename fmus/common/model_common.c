@@ -1,0 +1,191 @@
+/* The part of the FMI boilerplate that does not depend on the FMI version: the life cycle of an
+ * instance, the checks of the calling sequence and getting/setting variables through the table
+ * generated from model.toml. fmi2_cs.c and fmi3_cs.c translate the FMI calls into these. */
+#define COSIM_VAR_TABLE /* model_vars.h defines the variable table in this file only */
+#include "cosim_model.h"
+
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+static const char *const PHASE_NAMES[] = {
+    "instantiated mode", "initialization mode", "step mode", "terminated state", "error state"
+};
+static const char *const CAUSALITY_NAMES[] = {
+    "parameter", "calculated parameter", "input", "output", "local variable"
+};
+static const char *const TYPE_NAMES[] = {"Float64/Real", "Int32/Integer"};
+
+CosimStatus cosim_log(const Model *m, CosimStatus status, const char *fmt, ...) {
+    if (!m->log || (status == COSIM_OK && !m->logging_on)) return status;
+    char message[1024];
+    va_list args;
+    va_start(args, fmt);
+    vsnprintf(message, sizeof message, fmt, args);
+    va_end(args);
+    const char *category = status >= COSIM_ERROR ? "logStatusError"
+                         : status == COSIM_OK    ? "logAll" : "logStatusWarning";
+    m->log(m, status, category, message);
+    return status;
+}
+
+Model *cosim_new(const char *instance_name, CosimLogger log, void (*fmi_logger)(void),
+                 void *fmi_env, bool logging_on) {
+    Model *m = calloc(1, sizeof *m);
+    if (!m) return NULL;
+    const char *name = instance_name ? instance_name : "";
+    m->instance_name = malloc(strlen(name) + 1);
+    if (!m->instance_name) {
+        free(m);
+        return NULL;
+    }
+    strcpy(m->instance_name, name);
+    m->log = log;
+    m->fmi_logger = fmi_logger;
+    m->fmi_env = fmi_env;
+    m->logging_on = logging_on;
+    cosim_reset(m);
+    return m;
+}
+
+void cosim_free(Model *m) {
+    if (!m) return;
+    free(m->instance_name);
+    free(m);
+}
+
+void cosim_reset(Model *m) {
+    memset(&m->v, 0, sizeof m->v);
+    model_vars_defaults(&m->v);
+    m->time = 0.0;
+    m->phase = PHASE_INSTANTIATED;
+    m->inputs_changed = false;
+}
+
+CosimStatus cosim_check_phase(const Model *m, const char *fn, unsigned allowed_phases) {
+    if (allowed_phases & PHASES(m->phase)) return COSIM_OK;
+    if (m->phase == PHASE_INSTANTIATED || m->phase == PHASE_INITIALIZATION)
+        return cosim_log(m, COSIM_ERROR, "%s: called in %s, before the FMU was initialized "
+                         "(enter and exit initialization mode first)", fn, PHASE_NAMES[m->phase]);
+    return cosim_log(m, COSIM_ERROR, "%s: not allowed in %s", fn, PHASE_NAMES[m->phase]);
+}
+
+CosimStatus cosim_exit_initialization(Model *m, const char *fn) {
+    if (cosim_check_phase(m, fn, PHASES(PHASE_INITIALIZATION)) != COSIM_OK) return COSIM_ERROR;
+    CosimStatus status = model_initialize(m);
+    if (status >= COSIM_ERROR) {
+        m->phase = PHASE_ERROR;
+        return status;
+    }
+    model_outputs(m);
+    m->inputs_changed = false;
+    m->phase = PHASE_STEP;
+    return status;
+}
+
+CosimStatus cosim_do_step(Model *m, const char *fn, double t, double h) {
+    if (cosim_check_phase(m, fn, PHASES(PHASE_STEP)) != COSIM_OK) return COSIM_ERROR;
+    /* The state belongs to m->time: a step from elsewhere would need a rollback we do not offer. */
+    if (fabs(t - m->time) > 1e-9 * fmax(1.0, fabs(m->time)))
+        return cosim_log(m, COSIM_ERROR, "%s: currentCommunicationPoint = %.17g but the FMU is at "
+                         "t = %.17g (rollback is not supported)", fn, t, m->time);
+    if (!(h >= 0.0) || !isfinite(h))
+        return cosim_log(m, COSIM_ERROR, "%s: communicationStepSize = %g must be >= 0", fn, h);
+    if (h == 0.0) return COSIM_OK;
+    CosimStatus status = model_step(m, t, h);
+    if (status >= COSIM_ERROR) {
+        m->phase = PHASE_ERROR;
+        return status;
+    }
+    m->time = t + h;
+    model_outputs(m);
+    m->inputs_changed = false;
+    return status;
+}
+
+/* The table row of a value reference, and the element it names (FMI 2.0 scalars of a vector). */
+static const VarInfo *find_var(uint32_t vr, bool arrays, size_t *element) {
+    for (size_t i = 0; i < MODEL_VAR_COUNT; i++) {
+        const VarInfo *v = &MODEL_VAR_TABLE[i];
+        if (vr == v->vr || (!arrays && vr > v->vr && vr < v->vr + v->size)) {
+            *element = vr - v->vr;
+            return v;
+        }
+    }
+    return NULL;
+}
+
+static bool settable(const Model *m, const VarInfo *v) {
+    switch (v->causality) {
+    case CAUS_INPUT:
+        return m->phase <= PHASE_STEP;
+    case CAUS_PARAMETER:
+        return m->phase <= PHASE_INITIALIZATION
+               || (m->phase == PHASE_STEP && v->variability == VAR_TUNABLE);
+    default:
+        return false;
+    }
+}
+
+CosimStatus cosim_access(Model *m, const char *fn, VarType type, bool write, bool arrays,
+                         const uint32_t vr[], size_t nvr, void *values, size_t nvalues) {
+    const size_t width = type == VT_FLOAT64 ? sizeof(double) : sizeof(int32_t);
+    if (nvr > 0 && !values) return cosim_log(m, COSIM_ERROR, "%s: values is NULL", fn);
+    if (!write && m->phase == PHASE_INITIALIZATION) {
+        /* Outputs read during initialization reflect the parameters and inputs set so far. */
+        if (model_initialize(m) >= COSIM_ERROR) return COSIM_ERROR;
+        model_outputs(m);
+        m->inputs_changed = false;
+    }
+#if MODEL_HAS_FEEDTHROUGH
+    if (!write && m->phase == PHASE_STEP && m->inputs_changed) {
+        model_outputs(m);
+        m->inputs_changed = false;
+    }
+#endif
+    size_t pos = 0;
+    for (size_t i = 0; i < nvr; i++) {
+        if (vr[i] == VR_time) {
+            if (write)
+                return cosim_log(m, COSIM_ERROR, "%s: the independent variable time (value "
+                                 "reference 0) cannot be set", fn);
+            if (type != VT_FLOAT64)
+                return cosim_log(m, COSIM_ERROR, "%s: time (value reference 0) is a %s variable",
+                                 fn, TYPE_NAMES[VT_FLOAT64]);
+            if (pos + 1 > nvalues) break;
+            memcpy((char *)values + pos * width, &m->time, width);
+            pos += 1;
+            continue;
+        }
+        size_t element;
+        const VarInfo *v = find_var(vr[i], arrays, &element);
+        if (!v) return cosim_log(m, COSIM_ERROR, "%s: unknown value reference %u", fn, (unsigned)vr[i]);
+        if (v->type != type)
+            return cosim_log(m, COSIM_ERROR, "%s: value reference %u (%s) is a %s variable", fn,
+                             (unsigned)vr[i], v->name, TYPE_NAMES[v->type]);
+        if (write && !settable(m, v))
+            return cosim_log(m, COSIM_ERROR, "%s: %s '%s' (value reference %u) cannot be set in %s",
+                             fn, CAUSALITY_NAMES[v->causality], v->name, (unsigned)vr[i],
+                             PHASE_NAMES[m->phase]);
+        const size_t n = arrays ? v->size : 1;
+        if (pos + n > nvalues) {
+            pos += n;
+            break;
+        }
+        char *field = (char *)&m->v + v->offset + element * width;
+        char *value = (char *)values + pos * width;
+        if (write) {
+            memcpy(field, value, n * width);
+            if (v->causality == CAUS_INPUT) m->inputs_changed = true;
+        } else {
+            memcpy(value, field, n * width);
+        }
+        pos += n;
+    }
+    if (pos != nvalues && (arrays || pos > nvalues))
+        return cosim_log(m, COSIM_ERROR, "%s: %zu values given for value references that hold %s%zu",
+                         fn, nvalues, pos > nvalues ? "at least " : "", pos);
+    return COSIM_OK;
+}
