@@ -105,7 +105,7 @@ class SlotineLi2Link:
         l2 = 2.0 * p.lce
         x1 = p.l1 * np.cos(q[:, 0])
         y1 = p.l1 * np.sin(q[:, 0])
-        ang = q[:, 0] + q[:, 1] + p.delta_e
+        ang = q[:, 0] + q[:, 1] - p.delta_e  # the c.o.m. sits at -delta_e (D12 has + a4 sin q2)
         x2 = x1 + l2 * np.cos(ang)
         y2 = y1 + l2 * np.sin(ang)
         z = np.zeros_like(x1)
