@@ -27,5 +27,11 @@ def square(name: str, M: np.ndarray, n: int, *, positive: bool = True) -> np.nda
     return M
 
 
+def diagonal(M: np.ndarray) -> np.ndarray | None:
+    """The diagonal of M if M is diagonal (then gains act elementwise, cheaper than a matmul)."""
+    d = np.diag(M).copy()
+    return d if np.array_equal(M, np.diag(d)) else None
+
+
 def model(name: str):
     return dynamics_model(name)

@@ -18,7 +18,7 @@ from cosim.block import Port, PythonBlock, params_dataclass
 from cosim.params import Matrix
 from cosim.registry import register
 
-from ._common import model, square, tracking_inputs
+from ._common import diagonal, model, square, tracking_inputs
 
 
 @register("computed_torque")
@@ -40,8 +40,12 @@ class ComputedTorque(PythonBlock):
         self.inputs = tracking_inputs(n)
         self.outputs = (Port("tau", n, "N.m", "joint torques"),)
         self.feedthrough = {"tau": tuple(p.name for p in self.inputs)}
+        self._kp, self._kv = diagonal(self.K_p), diagonal(self.K_v)
 
     def output(self, t, x, u):
         q, dq, q_d, dq_d, ddq_d = u
-        a = ddq_d - self.K_v @ (dq - dq_d) - self.K_p @ (q - q_d)
+        if self._kp is not None and self._kv is not None:
+            a = ddq_d - self._kv * (dq - dq_d) - self._kp * (q - q_d)
+        else:
+            a = ddq_d - self.K_v @ (dq - dq_d) - self.K_p @ (q - q_d)
         return (self.robot.inverse_dynamics(q, dq, a),)

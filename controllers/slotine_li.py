@@ -24,7 +24,7 @@ from cosim.block import Port, PythonBlock, params_dataclass
 from cosim.params import Matrix, Vector
 from cosim.registry import register
 
-from ._common import model, square, tracking_inputs
+from ._common import diagonal, model, square, tracking_inputs
 
 
 @register("slotine_li")
@@ -55,6 +55,10 @@ class SlotineLi(PythonBlock):
                         Port("theta_hat", p, "", "parameter estimates " + ", ".join(self.robot.param_names)))
         self.feedthrough = {"tau": tuple(p.name for p in self.inputs)}
         self._memo_u = None
+        # Diagonal gains (the usual case) act elementwise: a 2 x 2 matmul costs more than the law.
+        self._lam = diagonal(self.Lambda)
+        self._kd = diagonal(self.K_D)
+        self._g = diagonal(self.Gamma_inv)
 
     def initial_state(self):
         return self._theta_hat0.copy()
@@ -65,8 +69,13 @@ class SlotineLi(PythonBlock):
         if u is not self._memo_u:
             q, dq, q_d, dq_d, ddq_d = u
             e, de = q - q_d, dq - dq_d
-            v = dq_d - self.Lambda @ e
-            a = ddq_d - self.Lambda @ de
+            lam = self._lam
+            if lam is not None:
+                v = dq_d - lam * e
+                a = ddq_d - lam * de
+            else:
+                v = dq_d - self.Lambda @ e
+                a = ddq_d - self.Lambda @ de
             r = dq - v
             self._memo = (self.robot.regressor(q, dq, v, a), r)
             self._memo_u = u
@@ -74,11 +83,13 @@ class SlotineLi(PythonBlock):
 
     def output(self, t, x, u):
         Y, r = self._terms(u)
-        return (Y @ x - self.K_D @ r, x)
+        kd = self._kd
+        return (Y @ x - (kd * r if kd is not None else self.K_D @ r), x)
 
     def update(self, t, x, u, h):
         Y, r = self._terms(u)
-        return x - h * (self.Gamma_inv @ (Y.T @ r))
+        g = self._g
+        return x - h * (g * (r @ Y) if g is not None else self.Gamma_inv @ (r @ Y))
 
     def lyapunov(self, x, u, D, theta):
         """V of eqs. 86 and 99 (for tests): 1/2 r^T D r + 1/2 theta_tilde^T Gamma theta_tilde."""

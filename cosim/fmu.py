@@ -290,104 +290,131 @@ class FMUBlock(Block):
         # feedthrough outputs are published at the first io()
 
     def _bind_fast_calls(self) -> None:
-        f = self._fmu._functions
-        c = self._fmu.component
+        """Bind refresh/io/advance as closures over preallocated ctypes buffers.
+
+        The FMI functions are called through prototypes taking plain addresses (c_void_p), which
+        ctypes converts faster than the typed pointers fmpy declares; the buffers are allocated
+        once, and each port is a slice of one buffer.
+        """
         v2 = self.fmi_version == 2
-        self._c = c
-        self._doStep = f["fmi2DoStep" if v2 else "fmi3DoStep"]
-        self._getF = f["fmi2GetReal" if v2 else "fmi3GetFloat64"]
-        self._setF = f["fmi2SetReal" if v2 else "fmi3SetFloat64"]
-        self._status = _STATUS2 if v2 else _STATUS3
+        lib = self._fmu.dll
+        P = ctypes.c_void_p
+        names = ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep") if v2 else (
+            "fmi3GetFloat64", "fmi3SetFloat64", "fmi3DoStep")
+
+        def proto(fname, *argtypes):
+            addr = ctypes.cast(getattr(lib, fname), P).value
+            return ctypes.CFUNCTYPE(ctypes.c_int, *argtypes)(addr)
+
+        if v2:
+            get_f = proto(names[0], P, P, ctypes.c_size_t, P)
+            set_f = proto(names[1], P, P, ctypes.c_size_t, P)
+            step_f = proto(names[2], P, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+        else:
+            get_f = proto(names[0], P, P, ctypes.c_size_t, P, ctypes.c_size_t)
+            set_f = proto(names[1], P, P, ctypes.c_size_t, P, ctypes.c_size_t)
+            step_f = proto(names[2], P, ctypes.c_double, ctypes.c_double, ctypes.c_bool, P, P, P, P)
+        self._protos = (get_f, set_f, step_f)  # keep alive
+        c = self._fmu.component
+        c = c if isinstance(c, int) else ctypes.cast(c, P).value
+        status = _STATUS2 if v2 else _STATUS3
+        block = self.name
+
+        def fail(function, st, t):
+            raise FMUError("the FMU reported an error (see its log messages above)", block=block,
+                           function=function, status=status.get(st, str(st)), time=t)
 
         def buffers(kind, ports, idx):
-            vrs, views = [], []
-            total = sum(ports[i].size for i in idx)
-            vr_arr = (ctypes.c_uint32 * max(total, 1))()
+            vrs, sizes = [], []
+            for i in idx:
+                for v in self._port_vars[f"{kind}:{ports[i].name}"]:
+                    vrs.append(v.valueReference)  # an FMI 3.0 array: one reference, many values
+                sizes.append(ports[i].size)
+            total = sum(sizes)
+            vr_arr = (ctypes.c_uint32 * max(len(vrs), 1))(*vrs)
             val_arr = (ctypes.c_double * max(total, 1))()
             np_all = np.ctypeslib.as_array(val_arr)[:total]
-            k = 0
-            for i in idx:
-                p = ports[i]
-                for v in self._port_vars[f"{kind}:{p.name}"]:
-                    vrs.append(v.valueReference)
-                views.append(np_all[k:k + p.size])
-                k += p.size
-            # an FMI 3.0 array has one value reference for all its elements
-            for j, vr in enumerate(vrs):
-                vr_arr[j] = vr
-            return vr_arr, len(vrs), val_arr, total, np_all, views
+            views, k = [], 0
+            for n in sizes:
+                views.append(np_all[k:k + n])
+                k += n
+            self._keep = getattr(self, "_keep", []) + [vr_arr, val_arr]
+            return ctypes.addressof(vr_arr), len(vrs), ctypes.addressof(val_arr), total, np_all, views
 
-        ins = tuple(range(len(self.inputs)))
-        (self._in_vr, self._in_nvr, self._in_val, self._in_n, self._in_np, _) = buffers("input", self.inputs, ins)
-        self._state_idx = self.state_outputs
-        self._ft_idx = self.feedthrough_outputs
-        (self._so_vr, self._so_nvr, self._so_val, self._so_n, _, so_views) = buffers("output", self.outputs, self._state_idx)
-        (self._fo_vr, self._fo_nvr, self._fo_val, self._fo_n, _, fo_views) = buffers("output", self.outputs, self._ft_idx)
-        # The published values are copies, so that a held output keeps its value between steps
-        # of a slower block and the logger never sees a buffer change under it.
-        self._so_slots = [self._out_slots[i] for i in self._state_idx]
-        self._fo_slots = [self._out_slots[i] for i in self._ft_idx]
-        self._so_views = so_views
-        self._fo_views = fo_views
-        self._in_offsets = []
-        k = 0
-        for p in self.inputs:
-            self._in_offsets.append((k, k + p.size))
-            k += p.size
-        if self.fmi_version == 3:
-            self._ev = ctypes.c_bool()
-            self._term = ctypes.c_bool()
-            self._early = ctypes.c_bool()
-            self._last = ctypes.c_double()
-            self._step_extra = (ctypes.byref(self._ev), ctypes.byref(self._term),
-                                ctypes.byref(self._early), ctypes.byref(self._last))
-        # inputs: one slice copy per port into the ctypes buffer
-        self._in_pairs = [(self._in_np[a:b], s) for (a, b), s in zip(self._in_offsets, self._in_slots)]
-
-    def _fail(self, function: str, status: int, t: float):
-        raise FMUError("the FMU reported an error (see its log messages above)", block=self.name,
-                       function=function, status=self._status.get(status, str(status)), time=t)
-
-    def _get(self, vr, nvr, val, n, slots, views, t):
-        if not nvr:
-            return
-        if self.fmi_version == 2:
-            st = self._getF(self._c, vr, nvr, val)
-        else:
-            st = self._getF(self._c, vr, nvr, val, n)
-        if st > 1:
-            self._fail("fmi2GetReal" if self.fmi_version == 2 else "fmi3GetFloat64", st, t)
         vals = self._vals
-        for s, view in zip(slots, views):
-            vals[s] = view.copy()
 
-    def refresh(self, t: float) -> None:
-        self._get(self._so_vr, self._so_nvr, self._so_val, self._so_n, self._so_slots, self._so_views, t)
+        def getter(idx, fname):
+            vr, nvr, val, n, _, views = buffers("output", self.outputs, idx)
+            pairs = list(zip([self._out_slots[i] for i in idx], views))
+            if not nvr:
+                return lambda t: None
+            if v2:
+                def get(t):
+                    st = get_f(c, vr, nvr, val)
+                    if st > 1:
+                        fail(fname, st, t)
+                    for s, view in pairs:
+                        vals[s] = view.copy()  # a copy: held values must not change under readers
+            else:
+                def get(t):
+                    st = get_f(c, vr, nvr, val, n)
+                    if st > 1:
+                        fail(fname, st, t)
+                    for s, view in pairs:
+                        vals[s] = view.copy()
+            return get
+
+        self.refresh = getter(self.state_outputs, names[0])  # type: ignore[method-assign]
+        get_ft = getter(self.feedthrough_outputs, names[0])
+        has_ft = bool(self.feedthrough_outputs)
+
+        vr_in, nvr_in, val_in, n_in, np_in, in_views = buffers("input", self.inputs, range(len(self.inputs)))
+        in_pairs = list(zip(in_views, self._in_slots))
+        if nvr_in:
+            def io(t):
+                for dst, s in in_pairs:
+                    dst[:] = vals[s]
+                st = set_f(c, vr_in, nvr_in, val_in) if v2 else set_f(c, vr_in, nvr_in, val_in, n_in)
+                if st > 1:
+                    fail(names[1], st, t)
+                if has_ft:
+                    get_ft(t)
+        else:
+            def io(t):
+                if has_ft:
+                    get_ft(t)
+        self.io = io  # type: ignore[method-assign]
+
+        if v2:
+            def advance(t, H):
+                st = step_f(c, t, H, 1)
+                if st > 1:
+                    self._t = t
+                    fail(names[2], st, t)
+        else:
+            flags = [ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool(), ctypes.c_double()]
+            self._keep.extend(flags)
+            a1, a2, a3, a4 = (ctypes.addressof(x) for x in flags)
+
+            def advance(t, H):
+                st = step_f(c, t, H, True, a1, a2, a3, a4)
+                if st > 1:
+                    self._t = t
+                    fail(names[2], st, t)
+        self.advance = advance  # type: ignore[method-assign]
+
+    def refresh(self, t: float) -> None:  # replaced per instance by _bind_fast_calls
+        raise FMUError("the FMU is not started", block=self.name, function="refresh")
 
     def io(self, t: float) -> None:
-        if self._in_nvr:
-            vals = self._vals
-            for dst, s in self._in_pairs:
-                dst[:] = vals[s]
-            if self.fmi_version == 2:
-                st = self._setF(self._c, self._in_vr, self._in_nvr, self._in_val)
-            else:
-                st = self._setF(self._c, self._in_vr, self._in_nvr, self._in_val, self._in_n)
-            if st > 1:
-                self._fail("fmi2SetReal" if self.fmi_version == 2 else "fmi3SetFloat64", st, t)
-        if self._fo_nvr:
-            self._get(self._fo_vr, self._fo_nvr, self._fo_val, self._fo_n, self._fo_slots, self._fo_views, t)
+        raise FMUError("the FMU is not started", block=self.name, function="io")
 
     def advance(self, t: float, H: float) -> None:
-        if self.fmi_version == 2:
-            st = self._doStep(self._c, t, H, 1)
-        else:
-            st = self._doStep(self._c, t, H, 1, *self._step_extra)
-        if st > 1:
-            self._t = t
-            self._fail("fmi2DoStep" if self.fmi_version == 2 else "fmi3DoStep", st, t)
+        raise FMUError("the FMU is not started", block=self.name, function="advance")
 
     def close(self) -> None:
+        for k in ("refresh", "io", "advance"):
+            self.__dict__.pop(k, None)
         fmu, self._fmu = self._fmu, None
         if fmu is not None:
             if self._instantiated:

@@ -275,12 +275,6 @@ class Master:
             rec_get = itemgetter(*slots) if len(slots) > 1 else (lambda v, s=slots[0]: (v[s],))
         rates = [b.rate for b in self.blocks]
         uniform = all(r == 1 for r in rates)
-        io = [(b.io, b.rate) for b in self.order]
-        adv = [(b.advance, b.rate) for b in self.blocks]
-        ref = [(b.refresh, b.rate) for b in self.blocks if self._needs_refresh(b)]
-        io_f = [f for f, _ in io]
-        adv_f = [f for f, _ in adv]
-        ref_f = [f for f, _ in ref]
         check_slots = list(range(self.n_outputs))
         wall0 = _time.perf_counter()
         k = 0
@@ -290,6 +284,13 @@ class Master:
             for b in self.blocks:
                 b.start(t0)
                 started.append(b)
+            # bound after start: a block may bind its per-step calls when it starts (FMUs do)
+            io = [(b.io, b.rate) for b in self.order]
+            adv = [(b.advance, b.rate) for b in self.blocks]
+            ref = [(b.refresh, b.rate) for b in self.blocks if self._needs_refresh(b)]
+            io_f = [f for f, _ in io]
+            adv_f = [f for f, _ in adv]
+            ref_f = [f for f, _ in ref]
             if progress is None:
                 progress_every = n_steps + 1
             else:

@@ -32,6 +32,10 @@ class Built:
     arm_fk: Callable[[np.ndarray], np.ndarray] | None
     theta_names: tuple[str, ...] | None
 
+    def close(self) -> None:
+        for b in self.blocks:
+            b.close()
+
 
 def build(scn: Scenario) -> Built:
     """Instantiate every component and the master; validates ports, connections and loops."""
@@ -106,6 +110,22 @@ def _extras(scn: Scenario, master: Master, roles: dict[str, str]):
     return theta_true, names, fk
 
 
+def open_log(built: Built, rrd: Path | None, *, spawn: bool = False, connect: str | None = None):
+    """The Rerun log of a run: every output port, and the layout from the scenario's roles."""
+    from .log import Arm, Layout, RunLog, Signal
+
+    scn, r = built.scenario, built.roles
+    signals = [Signal(n, p.size, p.unit, p.description) for n, p in built.master.signals()]
+    arm = Arm(q=r["q"], fk=built.arm_fk) if built.arm_fk is not None and "q" in r else None
+    layout = Layout(q=r.get("q"), q_d=r.get("q_d"), tau=r.get("tau"), theta_hat=r.get("theta_hat"),
+                    theta_true=built.theta_true, theta_names=built.theta_names, arm=arm)
+    meta = {"scenario": scn.name, "file": scn.file, "t_end": scn.t_end, "step": scn.step,
+            "blocks": {s.name: s.ref for s in scn.components}}
+    return RunLog(signals, layout=layout, path=rrd, spawn=spawn, connect=connect,
+                  recording_name=scn.name, chunk_rows=scn.logging.chunk_rows, metadata=meta,
+                  scenario_text=scn.text, scenario_file=scn.file)
+
+
 def default_rrd_path(scn: Scenario, out_dir: str | Path | None) -> Path:
     base = Path(out_dir) if out_dir is not None else Path(scn.logging.dir)
     if scn.logging.file:
@@ -147,9 +167,8 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
     rlog = None
     try:
         if do_log or spawn or connect:
-            from .log import open_run_log
             rrd = default_rrd_path(scn, out_dir) if do_log else None
-            rlog = open_run_log(built, sig, rrd, spawn=spawn, connect=connect)
+            rlog = open_log(built, rrd, spawn=spawn, connect=connect)
             sinks.append(rlog)
         if on_start:
             on_start(built, rrd)
@@ -159,15 +178,18 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
                                      record_every=scn.logging.every, progress=progress,
                                      diverge_bound=scn.diverge_bound)
         wall = _time.perf_counter() - wall0
+    except KeyboardInterrupt:
+        if rlog is not None:
+            rlog.close(f"interrupted at t = {rlog.t_last:.6g} s")
+        raise
     except BaseException as exc:
         if rlog is not None:
-            rlog.event_and_close(f"run stopped: {type(exc).__name__}: {exc}", "ERROR")
+            rlog.close(f"run failed at t = {rlog.t_last:.6g} s: {exc}")
+        built.close()
         raise
+    built.close()
     if rlog is not None:
-        if stats.status != "completed":
-            rlog.event_and_close(stats.message, "WARN")
-        else:
-            rlog.close()
+        rlog.close(stats.message if stats.status != "completed" else None)
     m = metrics.metrics()
     sim_time = stats.t_end - scn.t_start
     m["wall_time"] = wall

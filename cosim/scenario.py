@@ -12,6 +12,8 @@
 
     [components.robot]      # a plant subsystem: an FMU ...
     fmu = "slotine_li_2link"          # a model of fmus/ (built on demand) or a path to a .fmu
+    # fmu = "serial_arm"              # the n-DOF arm FMU, generated for
+    # robot = "puma560"               #   a shipped robot or a description file (.toml, .urdf)
     # block = "slotine_li_2link"      # ... or a Python block from the registry (swap by editing this)
     params = { n_substeps = 10 }
 
@@ -45,12 +47,13 @@ import numpy as np
 
 from . import registry
 from .block import Block
-from .errors import BuildError, ScenarioError, UserError
+from .errors import BuildError, RobotModelError, ScenarioError, UserError
 from .master import Connection
 from .params import Vector, convert, parse
 
 TOP_KEYS = {"scenario", "simulation", "components", "controller", "reference", "connections", "logging"}
-COMPONENT_KEYS = {"fmu", "block", "generator", "params", "rate", "inputs", "ports", "fmi_version", "description"}
+COMPONENT_KEYS = {"fmu", "block", "generator", "params", "rate", "inputs", "ports", "fmi_version", "description",
+                  "robot"}
 SIM_KEYS = {"t_end", "step", "t_start", "diverge_bound"}
 LOG_KEYS = {"enabled", "dir", "file", "every", "q", "q_d", "tau", "theta_hat", "theta_true", "arm_model",
             "chunk_rows"}
@@ -67,6 +70,7 @@ class ComponentSpec:
     inputs: dict[str, Any] = field(default_factory=dict)
     ports: dict[str, list[str]] = field(default_factory=dict)
     fmi_version: int = 2
+    robot: str | None = None        # for an FMU generated per robot (fmu = "serial_arm")
 
 
 @dataclass
@@ -75,7 +79,7 @@ class LoggingSpec:
     dir: str = "runs"
     file: str | None = None
     every: int = 1
-    chunk_rows: int = 1000
+    chunk_rows: int = 4096   # rows per Rerun chunk: fewer chunks keep the file index small
     q: str | None = None
     q_d: str | None = None
     tau: str | None = None
@@ -285,6 +289,7 @@ def _component(name: str, where: str, tbl: Any, path: Path, f: str) -> Component
             isinstance(v, list) and v and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v))
         if not ok:
             raise _err("expected a number or a list of numbers (a constant input)", f, f"{where}.inputs.{inp}")
+    robot = _robot(tbl, kind, ref, where, path, f)
     if kind == "fmu":
         if not (ref.endswith(".fmu") or "/" in ref or "\\" in ref):
             pass  # a model name of fmus/, resolved (built) in build()
@@ -296,7 +301,34 @@ def _component(name: str, where: str, tbl: Any, path: Path, f: str) -> Component
             raise _err(f"unknown {'generator' if kind == 'generator' else 'block type'} '{ref}' "
                        f"(known: {', '.join(registry.names())})", f, f"{where}.{kind}")
     return ComponentSpec(name=name, where=where, kind="fmu" if kind == "fmu" else "block", ref=ref,
-                         params=params, rate=rate, inputs=inputs, ports=ports, fmi_version=fmi_version)
+                         params=params, rate=rate, inputs=inputs, ports=ports, fmi_version=fmi_version,
+                         robot=robot)
+
+
+def _robot(tbl: dict, kind: str, ref: str, where: str, path: Path, f: str) -> str | None:
+    """The ``robot`` key: a shipped robot name or a description file (relative to the scenario),
+    for an FMU generated per robot (``fmu = "serial_arm"``) and only there; checked here."""
+    from . import fmu_build
+    per_robot = kind == "fmu" and ref in fmu_build.robot_models()
+    if "robot" not in tbl:
+        if per_robot:
+            from .robots import shipped
+            raise _err(f"fmu = '{ref}' is generated per robot: add robot = a shipped robot "
+                       f"({', '.join(shipped())}) or a description file (.toml, .urdf)",
+                       f, f"{where}.robot")
+        return None
+    if not per_robot:
+        models = ", ".join(f"fmu = '{m}'" for m in fmu_build.robot_models()) or "none"
+        raise _err(f"'robot' applies only to an FMU generated per robot ({models}); "
+                   "a Python block takes it in params", f, f"{where}.robot")
+    robot = convert(tbl["robot"], str, f"{where}.robot", f)
+    if Path(robot).suffix.lower() in (".toml", ".urdf") or "/" in robot or "\\" in robot:
+        robot = str(path.parent / robot) if not Path(robot).is_absolute() else robot
+    try:
+        fmu_build.robot_description(robot)
+    except UserError as exc:
+        raise _err(str(exc), f, f"{where}.robot") from None
+    return robot
 
 
 def build_block(spec: ComponentSpec, file: str) -> Block:
@@ -307,9 +339,11 @@ def build_block(spec: ComponentSpec, file: str) -> Block:
         if not (path.endswith(".fmu") or "/" in path or "\\" in path):
             from . import fmu_build
             try:
-                path = str(fmu_build.resolve(path, spec.fmi_version))
+                path = str(fmu_build.resolve(path, spec.fmi_version, robot=spec.robot))
             except BuildError:
                 raise
+            except RobotModelError as exc:
+                raise _err(str(exc), file, f"{spec.where}.robot") from None
             except UserError as exc:
                 raise _err(str(exc), file, f"{spec.where}.fmu") from None
         from .errors import FMUFileError

@@ -85,17 +85,18 @@ class SlotineLi2Link:
 
     def regressor(self, q, dq, v, a):
         """Y(q, dq, v, a) with Y @ (a1..a4) = D(q) a + C(q, dq) v."""
-        c2, s2 = math.cos(q[1]), math.sin(q[1])
-        dq1, dq2 = dq[0], dq[1]
-        v1, v2 = v[0], v[1]
-        a1_, a2_ = a[0], a[1]
+        q2 = float(q[1])
+        c2, s2 = math.cos(q2), math.sin(q2)
+        dq1, dq2 = dq.tolist()
+        v1, v2 = v.tolist()
+        a1_, a2_ = a.tolist()
         # C v = h * [-(dq2 v1 + (dq1 + dq2) v2), dq1 v1], h = a3 s2 - a4 c2
         cv1 = -(dq2 * v1 + (dq1 + dq2) * v2)
         cv2 = dq1 * v1
         return np.array([
-            [a1_, a2_, 2.0 * c2 * a1_ + c2 * a2_ + s2 * cv1, 2.0 * s2 * a1_ + s2 * a2_ - c2 * cv1],
-            [0.0, a1_ + a2_, c2 * a1_ + s2 * cv2, s2 * a1_ - c2 * cv2],
-        ])
+            a1_, a2_, 2.0 * c2 * a1_ + c2 * a2_ + s2 * cv1, 2.0 * s2 * a1_ + s2 * a2_ - c2 * cv1,
+            0.0, a1_ + a2_, c2 * a1_ + s2 * cv2, s2 * a1_ - c2 * cv2,
+        ]).reshape(2, 4)
 
     # Drawing only: link 2 is drawn to its tip at twice its centre of mass distance, along the
     # offset angle delta_e of the end effector's centre of mass.
