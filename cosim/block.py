@@ -111,6 +111,14 @@ class Block:
     def close(self) -> None:
         pass
 
+    def needs_io(self) -> bool:
+        """False when ``io`` would do nothing (asked by the master after ``start``)."""
+        return True
+
+    def needs_advance(self) -> bool:
+        """False when ``advance`` would do nothing (asked by the master after ``start``)."""
+        return True
+
     # -- optional extras --
     def true_parameters(self) -> dict[str, np.ndarray]:
         """Values a logger may show beside estimates (e.g. the plant's true theta)."""
@@ -216,6 +224,12 @@ class PythonBlock(Block):
             raise CosimError(f"block '{self.name}': output() returned {len(y)} values, "
                              f"expected {len(self.outputs)} ({', '.join(p.name for p in self.outputs)})")
         self._vals[self._out_slice] = y
+
+    def needs_io(self) -> bool:
+        return bool(self.inputs) or self._has_ft
+
+    def needs_advance(self) -> bool:
+        return bool(self._has_x)
 
     def refresh(self, t: float) -> None:
         if self._has_state:

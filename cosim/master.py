@@ -89,14 +89,38 @@ class Recorder:
         i = self.names.index(name)
         return slice(int(self.offsets[i]), int(self.offsets[i + 1]))
 
+    bound: float | None = None   # set by the master: a row beyond it means the loop diverged
+
+    def first_beyond(self, bound: float) -> tuple[float, str, str] | None:
+        """(time, signal, what) of the first buffered row with a value beyond ``bound`` or not finite."""
+        n = self.n
+        if not n or not self.width:
+            return None
+        d = self.data[:n, :self.width]
+        with np.errstate(invalid="ignore"):
+            bad = ~(np.abs(d) < bound)
+        rows = np.flatnonzero(bad.any(1))
+        if not rows.size:
+            return None
+        i = int(rows[0])
+        col = int(np.flatnonzero(bad[i])[0])
+        sig = self.names[int(np.searchsorted(self.offsets, col, side="right")) - 1]
+        what = "is not finite" if not np.isfinite(d[i, col]) else f"exceeds {bound:g} in magnitude"
+        return float(self.t[i]), sig, what
+
     def flush(self) -> None:
         n = self.n
         if n:
             t, d = self.t[:n], self.data[:n, :self.width]
+            hit = self.first_beyond(self.bound) if self.bound is not None else None
             for s in self.sinks:
                 s.write(t, d)
             self.rows += n
             self.n = 0
+            if hit:
+                tb, sig, what = hit
+                b, p = sig.split(".", 1)
+                raise DivergedError(f"diverged at t = {tb:.6g} s: {sig} {what}", time=tb, block=b, port=p)
 
     def close(self) -> None:
         """Flush what is buffered; the sinks are closed by whoever opened them."""
@@ -273,101 +297,109 @@ class Master:
         if recorder is not None:
             slots = [self.slot[tuple(n.split(".", 1))] for n in recorder.names]
             rec_get = itemgetter(*slots) if len(slots) > 1 else (lambda v, s=slots[0]: (v[s],))
-        rates = [b.rate for b in self.blocks]
-        uniform = all(r == 1 for r in rates)
         check_slots = list(range(self.n_outputs))
         wall0 = _time.perf_counter()
         k = 0
         t = t0
         started: list[Block] = []
+        if recorder is not None:
+            recorder.bound = diverge_bound
+        errstate = np.errstate(over="ignore", invalid="ignore", divide="ignore")  # divergence is a result
+        errstate.__enter__()
         try:
             for b in self.blocks:
                 b.start(t0)
                 started.append(b)
-            # bound after start: a block may bind its per-step calls when it starts (FMUs do)
-            io = [(b.io, b.rate) for b in self.order]
-            adv = [(b.advance, b.rate) for b in self.blocks]
-            ref = [(b.refresh, b.rate) for b in self.blocks if self._needs_refresh(b)]
-            io_f = [f for f, _ in io]
-            adv_f = [f for f, _ in adv]
-            ref_f = [f for f, _ in ref]
-            if progress is None:
-                progress_every = n_steps + 1
-            else:
-                progress_every = max(1, min(n_steps // 200 + 1, int(0.05 / h) + 1))
-            rec_n = recorder.chunk if recorder else 0
+            phases = self._schedule()  # bound after start: FMUs bind their per-step calls then
+            P = len(phases)
+            if recorder is not None:
+                rows = [recorder.data[i, :recorder.width] for i in range(recorder.chunk)]
+                rec_t = recorder.t
+                rec_n = recorder.chunk
+            # stop a blown-up loop within 0.1 s of simulated time (the exact time comes from the rows)
+            check_every = max(1, min(check_every, int(0.1 / h)))
+            next_check = 0
+            progress_every = (max(1, min(n_steps // 200 + 1, int(0.05 / h) + 1)) if progress
+                              else n_steps + 1)
+            next_progress = progress_every
             while True:
                 t = t0 + k * h
-                if uniform:
-                    for f in io_f:
-                        f(t)
-                else:
-                    for f, m in io:
-                        if k % m == 0:
-                            f(t)
+                io_j, adv_j, ref_j = phases[k % P]
+                for f in io_j:
+                    f(t)
                 if recorder is not None and k % record_every == 0:
                     i = recorder.n
-                    recorder.t[i] = t
-                    np.concatenate(rec_get(vals), out=recorder.data[i, :recorder.width])
-                    recorder.n = i + 1
-                    if i + 1 == rec_n:
+                    rec_t[i] = t
+                    np.concatenate(rec_get(vals), out=rows[i])
+                    recorder.n = i = i + 1
+                    if i == rec_n:
                         recorder.flush()
-                if k % check_every == 0 or k == n_steps:
+                if k >= next_check or k == n_steps:
                     self._check(t, check_slots, diverge_bound)
+                    next_check = k + check_every
                 if k == n_steps:
                     break
-                if uniform:
-                    for f in adv_f:
-                        f(t, h)
-                    k += 1
-                    t1 = t0 + k * h
-                    for f in ref_f:
-                        f(t1)
-                else:
-                    for (f, m), b in zip(adv, self.blocks):
-                        if k % m == 0:
-                            f(t, m * h)
-                    k += 1
-                    t1 = t0 + k * h
-                    for f, m in ref:
-                        if k % m == 0:
-                            f(t1)
-                if k % progress_every == 0:
+                for f, H in adv_j:
+                    f(t, H)
+                k += 1
+                t1 = t0 + k * h
+                for f in ref_j:
+                    f(t1)
+                if k >= next_progress:
                     progress(t1)  # type: ignore[misc]
+                    next_progress = k + progress_every
             stats.status = "completed"
         except DivergedError as exc:
-            stats.status, stats.message = "diverged", str(exc)
+            stats.status, stats.message = "diverged", self._earliest(recorder, diverge_bound, str(exc))
         except KeyboardInterrupt:
             stats.status, stats.message = "interrupted", f"interrupted at t = {t:.6g} s"
             raise
-        except CosimError as exc:
-            if self._nonfinite():
+        except Exception as exc:
+            # A block that fails on a state that has blown up (an FMU refusing a non-finite state,
+            # math.cos(inf) in a Python block) means the loop diverged: that is a result.
+            beyond = self._beyond(diverge_bound)
+            hit = recorder.first_beyond(diverge_bound) if recorder is not None else None
+            blk = _failing_block(exc, self.blocks)
+            who = f"block '{blk.name}'" if blk else "the run"
+            if beyond or hit or isinstance(exc, (OverflowError, FloatingPointError)):
                 stats.status = "diverged"
-                stats.message = f"diverged at t = {t:.6g} s ({exc})"
-            else:
+                stats.message = (self._earliest(recorder, diverge_bound,
+                                                f"diverged at t = {t:.6g} s: {beyond or exc}")
+                                 + (f" (then {exc})" if isinstance(exc, CosimError) else f" (then {who} failed: {exc})"))
+            elif isinstance(exc, CosimError):
                 stats.status, stats.message = "failed", str(exc)
                 raise
-        except Exception as exc:  # a Python block failed: say which, and whether the loop blew up first
-            blk = _failing_block(exc, self.blocks)
-            if self._nonfinite() or isinstance(exc, (OverflowError, FloatingPointError)):
-                stats.status = "diverged"
-                stats.message = (f"diverged at t = {t:.6g} s"
-                                 + (f" (block '{blk.name}': {type(exc).__name__}: {exc})" if blk else ""))
-            else:
+            else:  # a bug or a bad value in a Python block: say which block and when
                 stats.status = "failed"
-                who = f"block '{blk.name}'" if blk else "the run"
                 stats.message = f"{who} failed at t = {t:.6g} s: {type(exc).__name__}: {exc}"
                 raise RunError(stats.message) from exc
         finally:
+            errstate.__exit__(None, None, None)
             stats.steps, stats.t_end = k, t
             stats.wall_time = _time.perf_counter() - wall0
             try:
                 if recorder is not None:
+                    recorder.bound = None  # checked above; now just hand the last rows over
                     recorder.close()
             finally:
                 for b in reversed(started):
                     b.close()
         return stats
+
+    def _schedule(self) -> list[tuple[list, list, list]]:
+        """Per-step call lists for each phase k mod P, P the least common multiple of the rates:
+        which blocks do io and advance at step k, and which publish their state at step k + 1.
+        Blocks that have nothing to do in a call (no inputs, no state) are left out."""
+        P = math.lcm(*(b.rate for b in self.blocks)) if self.blocks else 1
+        refreshers = [b for b in self.blocks if self._needs_refresh(b)]
+        phases = []
+        for j in range(P):
+            io_j = [b.io for b in self.order if j % b.rate == 0 and b.needs_io()]
+            adv_j = [(b.advance, b.rate * self.h) for b in self.blocks
+                     if j % b.rate == 0 and b.needs_advance()]
+            ref_j = [b.refresh for b in refreshers if (j + 1) % b.rate == 0]
+            phases.append((io_j, adv_j, ref_j))
+        return phases
 
     def _needs_refresh(self, b: Block) -> bool:
         """A block's state outputs must be published after its step, unless the block also has
@@ -384,8 +416,19 @@ class Master:
                 return True
         return False
 
-    def _nonfinite(self) -> bool:
-        return any(not np.all(np.isfinite(v)) for v in self.vals)
+    def _beyond(self, bound: float) -> str:
+        """'robot.q is not finite' for the first output beyond the bound now, else ''."""
+        for (b, p), i in self.slot.items():
+            m = np.max(np.abs(self.vals[i])) if np.size(self.vals[i]) else 0.0
+            if not m < bound:
+                return f"{b}.{p} " + ("is not finite" if not math.isfinite(m) else f"exceeds {bound:g} in magnitude")
+        return ""
+
+    @staticmethod
+    def _earliest(recorder: Recorder | None, bound: float, message: str) -> str:
+        """Report the first recorded time beyond the bound, if it is earlier than the detection."""
+        hit = recorder.first_beyond(bound) if recorder is not None else None
+        return f"diverged at t = {hit[0]:.6g} s: {hit[1]} {hit[2]}" if hit else message
 
     def _check(self, t: float, slots, bound: float) -> None:
         vals = self.vals

@@ -46,6 +46,11 @@ class MetricsSink:
         self.max_tau: np.ndarray | None = None
 
     def write(self, t, data) -> None:
+        finite = np.isfinite(data).all(1)
+        if not finite.all():  # a diverged run: the statistics are of the rows before it blew up
+            data, t = data[finite], t[finite]
+            if not len(t):
+                return
         if self.q is not None and self.q_d is not None:
             e = data[:, self.q] - data[:, self.q_d]
             s2, m = (e * e).sum(0), np.abs(e).max(0)

@@ -1,0 +1,119 @@
+"""`cosim run / check / fmu build` end to end: real FMUs, real .rrd files checked by Rerun's tools."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import cosim
+from cosim.cli import main
+from cosim.log import read_scalars
+
+ROOT = Path(__file__).parent.parent
+SCEN = ROOT / "scenarios" / "slotine_li_2link.toml"
+
+
+def rerun_verify(path: Path) -> subprocess.CompletedProcess:
+    exe = shutil.which("rerun")
+    cmd = [exe] if exe else [sys.executable, "-m", "rerun"]
+    env = dict(os.environ, CI="1")  # no analytics prompt
+    return subprocess.run(cmd + ["rrd", "verify", str(path)], capture_output=True, text=True, env=env)
+
+
+def test_run_writes_a_verified_rrd_with_the_signals(tmp_path, capsys):
+    rc = main(["run", str(SCEN), "--t-end", "2", "--out", str(tmp_path), "-q"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "completed" in out and "RMS tracking error" in out and "real time" in out
+    files = list(tmp_path.glob("*.rrd"))
+    assert len(files) == 1
+    v = rerun_verify(files[0])
+    assert v.returncode == 0, v.stdout + v.stderr
+    # the logged q matches what the Python API computes for the same scenario
+    ref = cosim.run(SCEN, t_end=2.0, log=False)
+    for i in (1, 2):
+        t, y = read_scalars(files[0], f"/robot/q/{i}")
+        np.testing.assert_allclose(t, ref.time, atol=1e-9)
+        np.testing.assert_allclose(y, ref["robot.q"][:, i - 1], rtol=0, atol=1e-12)
+    t, e = read_scalars(files[0], "/tracking/e/1")
+    np.testing.assert_allclose(e, ref["robot.q"][:, 0] - ref["reference.q_d"][:, 0], atol=1e-12)
+    t, th = read_scalars(files[0], "/controller/theta_hat/3")
+    np.testing.assert_allclose(th, ref["controller.theta_hat"][:, 2], atol=1e-12)
+
+
+def test_no_log_writes_nothing(tmp_path, capsys):
+    assert main(["run", str(SCEN), "--t-end", "0.5", "--out", str(tmp_path), "--no-log", "-q"]) == 0
+    assert not list(tmp_path.iterdir())
+
+
+def test_diverged_loop_is_a_result_and_its_log_is_readable(tmp_path, capsys):
+    # at h = 50 ms the sampled loop with K_D = 100 is unstable
+    rc = main(["run", str(SCEN), "--step", "0.05", "--out", str(tmp_path), "-q"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "DIVERGED" in out and "diverged at t = 0.15 s" in out
+    f = next(tmp_path.glob("*.rrd"))
+    assert rerun_verify(f).returncode == 0
+    t, y = read_scalars(f, "/robot/q/1")
+    assert t[-1] <= 0.2 and len(t) >= 3      # logged up to the divergence
+    assert main(["run", str(SCEN), "--step", "0.05", "--out", str(tmp_path), "-q", "--strict"]) == 1
+
+
+def test_python_api_result():
+    res = cosim.run(SCEN, t_end=1.0, step=1e-3, overrides={"controller.params.Lambda": [10.0, 10.0]}, log=False)
+    assert res.ok and res.time.shape == (1001,)
+    assert res["robot.q"].shape == (1001, 2) and res["controller.theta_hat"].shape == (1001, 4)
+    for k in ("rms_e", "max_e", "max_tau", "wall_time", "real_time_factor"):
+        assert k in res.metrics
+    with pytest.raises(KeyError, match="no signal"):
+        res["robot.nope"]
+
+
+def test_check_prints_the_structure(capsys):
+    assert main(["check", str(SCEN)]) == 0
+    out = capsys.readouterr().out
+    assert "ok" in out and "robot" in out and "fmu" in out
+
+
+def test_swap_robot_to_python_block_by_one_entry():
+    a = cosim.run(SCEN, t_end=1.0, log=False)
+    b = cosim.run(SCEN, t_end=1.0, log=False, overrides={"components.robot.block": "slotine_li_2link"})
+    assert np.abs(a["robot.q"] - b["robot.q"]).max() < 1e-9
+
+
+def test_fmi3_build_of_the_arm_runs_through_the_master():
+    a = cosim.run(SCEN, t_end=1.0, log=False)
+    b = cosim.run(SCEN, t_end=1.0, log=False, overrides={"components.robot.fmi_version": 3})
+    assert np.abs(a["robot.q"] - b["robot.q"]).max() < 1e-12
+
+
+def test_fmu_build_command(tmp_path, capsys):
+    import fmpy.validation
+    assert main(["fmu", "build", "--out", str(tmp_path), "--fmi", "2"]) == 0
+    fmus = sorted(tmp_path.glob("*.fmu"))
+    assert any(f.name == "slotine_li_2link.fmu" for f in fmus)
+    for f in fmus:
+        assert zipfile.is_zipfile(f)
+        assert fmpy.validation.validate_fmu(str(f)) == []
+
+
+def test_user_fmu_by_path_with_explicit_port_mapping(tmp_path):
+    """An FMU from elsewhere is named by path; its variables can be grouped into ports by name."""
+    from cosim import fmu_build
+    src = fmu_build.resolve("slotine_li_2link", 2)
+    fmu = tmp_path / "arm.fmu"
+    shutil.copy(src, fmu)
+    text = SCEN.read_text().replace('fmu = "slotine_li_2link"', 'fmu = "arm.fmu"\nports = { angles = ["q[1]", "q[2]"] }')
+    text = text.replace('"robot.q -> controller.q"', '"robot.angles -> controller.q"')
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    res = cosim.run(p, t_end=0.5, log=False, overrides={"logging.q": "robot.angles"})
+    ref = cosim.run(SCEN, t_end=0.5, log=False)
+    np.testing.assert_allclose(res["robot.angles"], ref["robot.q"], atol=1e-14)
