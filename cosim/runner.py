@@ -122,8 +122,17 @@ def open_log(built: Built, rrd: Path | None, *, spawn: bool = False, connect: st
     meta = {"scenario": scn.name, "file": scn.file, "t_end": scn.t_end, "step": scn.step,
             "blocks": {s.name: s.ref for s in scn.components}}
     return RunLog(signals, layout=layout, path=rrd, spawn=spawn, connect=connect,
-                  recording_name=scn.name, chunk_rows=scn.logging.chunk_rows, metadata=meta,
+                  recording_name=scn.name, chunk_rows=chunk_rows(scn), metadata=meta,
                   scenario_text=scn.text, scenario_file=scn.file)
+
+
+def chunk_rows(scn: Scenario) -> int:
+    """Rows per chunk: about 200 chunks per run, between 1024 and 16384 rows. Rerun keeps a small
+    index entry per chunk and entity until the file is closed, so long runs use long chunks."""
+    if scn.logging.chunk_rows:
+        return scn.logging.chunk_rows
+    rows = (scn.t_end - scn.t_start) / scn.step / scn.logging.every
+    return int(min(16384, max(1024, rows // 200)))
 
 
 def default_rrd_path(scn: Scenario, out_dir: str | Path | None) -> Path:
@@ -172,7 +181,7 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
             sinks.append(rlog)
         if on_start:
             on_start(built, rrd)
-        recorder = Recorder(names, sizes, sinks, chunk=scn.logging.chunk_rows)
+        recorder = Recorder(names, sizes, sinks, chunk=chunk_rows(scn))
         wall0 = _time.perf_counter()
         stats: RunStats = master.run(scn.t_end, t0=scn.t_start, recorder=recorder,
                                      record_every=scn.logging.every, progress=progress,

@@ -79,7 +79,7 @@ class LoggingSpec:
     dir: str = "runs"
     file: str | None = None
     every: int = 1
-    chunk_rows: int = 4096   # rows per Rerun chunk: fewer chunks keep the file index small
+    chunk_rows: int | None = None  # rows per chunk sent to Rerun; None: from the run's length
     q: str | None = None
     q_d: str | None = None
     tau: str | None = None
@@ -248,7 +248,7 @@ def load(path: str | Path, overrides: dict[str, Any] | None = None, *,
             setattr(log, k, convert(lg[k], tp, f"logging.{k}", f))
     if log.every < 1:
         raise _err("every must be >= 1", f, "logging.every")
-    if log.chunk_rows < 1:
+    if log.chunk_rows is not None and log.chunk_rows < 1:
         raise _err("chunk_rows must be >= 1", f, "logging.chunk_rows")
 
     return Scenario(path=path, name=name, description=description, text=text, t_end=t_end_v,
