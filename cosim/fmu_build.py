@@ -23,10 +23,18 @@ Models generated per robot (e.g. an n-DOF arm from a robot description) can writ
 anywhere and pass it as ``source_dir``, override parameter start values with ``start_values`` and
 add generated C headers with ``extra_headers``; each is part of the cache key.
 
+Models generated per robot are folders with a template, ``model_template.toml``, instead of a
+``model.toml`` (:func:`robot_models`; today ``serial_arm``, the n-DOF arm): ``build(model,
+robot=...)`` and ``resolve(model, robot=...)`` take a shipped robot name (``cosim.robots.shipped()``)
+or the path of a description file (DH ``.toml`` or ``.urdf``), fill in the template, set the
+parameter start values from the description and write the kinematics into ``robot_kinematics.h``.
+The FMU is named after the robot: ``serial_arm_puma560.fmu``, ``serial_arm_puma560_fmi3.fmu``.
+
 Example::
 
     from cosim.fmu_build import resolve
     path = resolve("slotine_li_2link", fmi_version=3)   # .../slotine_li_2link_fmi3.fmu
+    path = resolve("serial_arm", robot="puma560")        # .../serial_arm_puma560.fmu
 """
 
 from __future__ import annotations
@@ -63,7 +71,7 @@ except ImportError:  # the name is shadowed (e.g. by a tests/fmus folder on sys.
 __all__ = [
     "BuildWarning", "ModelSpec", "Variable", "FMUS_DIR", "CFLAGS", "LDLIBS",
     "available_models", "build", "build_all", "cache_dir", "load_model", "model_description",
-    "model_vars_header", "resolve", "UNITS",
+    "model_vars_header", "resolve", "robot_description", "robot_models", "UNITS",
 ]
 
 CFLAGS: tuple[str, ...] = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall",
@@ -83,6 +91,7 @@ _FMI_HEADERS = {
 UNITS: dict[str, dict[str, int]] = {
     "s": {"s": 1},
     "m": {"m": 1},
+    "m/s2": {"m": 1, "s": -2},
     "kg": {"kg": 1},
     "kg.m2": {"kg": 1, "m": 2},
     "rad": {"rad": 1},
@@ -537,7 +546,8 @@ def _model_sources(model_dir: Path) -> list[Path]:
 def build(model: str, *, fmi_version: int = 2, out_dir: Path | None = None,
           source_dir: Path | None = None,
           start_values: Mapping[str, float | int | Sequence[float]] | None = None,
-          extra_headers: Mapping[str, str] | None = None) -> Path:
+          extra_headers: Mapping[str, str] | None = None,
+          robot: str | Path | None = None) -> Path:
     """Compile the model folder ``fmus/<model>`` into ``<model>.fmu`` (FMI 2.0) or
     ``<model>_fmi3.fmu`` (FMI 3.0) and return its path.
 
@@ -557,21 +567,31 @@ def build(model: str, *, fmi_version: int = 2, out_dir: Path | None = None,
     extra_headers
         generated C headers, file name -> text, compiled with the model and shipped in
         ``sources/`` (e.g. link parameters written from a robot description).
+    robot
+        for a model generated per robot (:func:`robot_models`, e.g. ``"serial_arm"``), and
+        required there: a shipped robot name or a description file (``.toml``, ``.urdf``). The
+        FMU is ``<model>_<robot name>.fmu``; ``start_values`` override the description's.
 
     Raises
     ------
     UserError
-        unknown model, invalid model.toml or start values.
+        unknown model, invalid model.toml or start values, bad robot or description
+        (:class:`~cosim.errors.RobotModelError`).
     BuildError
         no C compiler, or the compiler failed (its output is in the message).
     """
     if fmi_version not in (2, 3):
         raise UserError(f"fmi_version must be 2 or 3, got {fmi_version!r}")
+    if robot is not None and source_dir is not None:
+        raise UserError("give robot= (a model of fmus/ generated per robot) or source_dir=, not both")
+    if robot is not None or (source_dir is None and model in robot_models()):
+        return _build_for_robot(model, robot, fmi_version=fmi_version, out_dir=out_dir,
+                                start_values=start_values, extra_headers=extra_headers)
     if source_dir is None:
         source_dir = FMUS_DIR / model
         if not (source_dir / "model.toml").is_file():
             raise UserError(f"unknown FMU model '{model}'; available: "
-                            f"{', '.join(available_models()) or '(none)'} (folders of {FMUS_DIR})")
+                            f"{_model_list()} (folders of {FMUS_DIR})")
     source_dir = Path(source_dir)
     spec = load_model(source_dir, name=model, start_values=start_values)
     extra = dict(extra_headers or {})
@@ -675,18 +695,112 @@ def _compile_fmu(spec: ModelSpec, fmi_version: int, cc: list[str], plat: str, ta
             part.unlink(missing_ok=True)
 
 
-def build_all(out_dir: Path, *, fmi_versions: Sequence[int] = (2, 3)) -> list[Path]:
-    """Build every model of ``fmus/`` for each FMI version into ``out_dir`` (``cosim fmu build``)."""
-    return [build(m, fmi_version=v, out_dir=out_dir)
-            for m in available_models() for v in fmi_versions]
+def build_all(out_dir: Path, *, fmi_versions: Sequence[int] = (2, 3),
+              robots: Sequence[str | Path] | None = None) -> list[Path]:
+    """Build every model of ``fmus/`` for each FMI version into ``out_dir`` (``cosim fmu build``).
+
+    A model generated per robot (:func:`robot_models`) is built for each of ``robots`` (default:
+    every shipped robot, ``cosim.robots.shipped()``)."""
+    paths = [build(m, fmi_version=v, out_dir=out_dir)
+             for m in available_models() for v in fmi_versions]
+    if robot_models():
+        if robots is None:
+            from .robots import shipped
+            robots = shipped()
+        paths += [build(m, fmi_version=v, out_dir=out_dir, robot=r)
+                  for m in robot_models() for r in robots for v in fmi_versions]
+    return paths
 
 
-def resolve(model: str, fmi_version: int = 2) -> Path:
-    """The cached FMU of the project model ``model`` (a folder of ``fmus/``), built if needed.
+def resolve(model: str, fmi_version: int = 2, *, robot: str | Path | None = None) -> Path:
+    """The cached FMU of the project model ``model`` (a folder of ``fmus/``), built if needed;
+    ``robot`` for a model generated per robot (``resolve("serial_arm", robot="puma560")``).
 
     Raises :class:`UserError` listing the available models when there is no such folder.
     """
-    if model not in available_models():
-        raise UserError(f"unknown FMU model '{model}'; available: "
-                        f"{', '.join(available_models()) or '(none)'}")
-    return build(model, fmi_version=fmi_version)
+    if model not in available_models() and model not in robot_models():
+        raise UserError(f"unknown FMU model '{model}'; available: {_model_list()}")
+    return build(model, fmi_version=fmi_version, robot=robot)
+
+
+# ---------------------------------------------------------------------------------------------
+# models generated per robot description
+
+
+def robot_models() -> list[str]:
+    """The model folders of ``FMUS_DIR`` generated per robot (with a ``model_template.toml``), sorted."""
+    return sorted(p.name for p in FMUS_DIR.iterdir()
+                  if (p / "model_template.toml").is_file() and not (p / "model.toml").is_file())
+
+
+def _model_list() -> str:
+    names = available_models() + [f"{m} (with robot=...)" for m in robot_models()]
+    return ", ".join(names) or "(none)"
+
+
+def robot_description(robot: str | Path):
+    """The :class:`~cosim.robots.RobotDescription` of a shipped robot name or a description file
+    (``.toml`` DH table or ``.urdf``), checked as :func:`cosim.robots.load` checks it (including a
+    positive definite D(q)). Raises :class:`~cosim.errors.RobotModelError` (a UserError)."""
+    from .errors import RobotModelError
+    from .robots import load
+    if isinstance(robot, str) and not robot.strip():
+        raise RobotModelError("the robot must be a shipped robot name or a description file",
+                              field="robot")
+    return load(robot).description
+
+
+def _c_array(rows) -> str:
+    return "{\n" + ",\n".join("    {" + ", ".join(repr(float(x)) for x in r) + "}"
+                                for r in rows) + "\n}"
+
+
+def kinematics_header(desc) -> str:
+    """``robot_kinematics.h``: n and the constant joint transforms T_{i-1,i}(q) = [Ra, pa] Rz(q)
+    [Rb, pb] of the description, as ``arm_model`` of ``arm_dynamics.h`` takes them."""
+    AB = desc.joint_transforms()
+    name = re.sub(r"[^A-Za-z0-9_ .-]", "_", desc.name)
+    return "\n".join([
+        f"/* Generated by {_GENERATOR} from the robot description '{name}' "
+        f"({desc.convention} convention): do not edit. */",
+        "#ifndef ROBOT_KINEMATICS_H", "#define ROBOT_KINEMATICS_H", "",
+        f"#define ARM_N {desc.n}", "",
+        f"static const double ARM_RA[ARM_N][9] = {_c_array(A[:3, :3].ravel() for A, _ in AB)};",
+        f"static const double ARM_PA[ARM_N][3] = {_c_array(A[:3, 3] for A, _ in AB)};",
+        f"static const double ARM_RB[ARM_N][9] = {_c_array(B[:3, :3].ravel() for _, B in AB)};",
+        f"static const double ARM_PB[ARM_N][3] = {_c_array(B[:3, 3] for _, B in AB)};",
+        "", "#endif /* ROBOT_KINEMATICS_H */", ""])
+
+
+def _build_for_robot(model: str, robot: str | Path | None, *, fmi_version: int,
+                     out_dir: Path | None, start_values, extra_headers) -> Path:
+    """Generate the folder of ``model`` for ``robot`` (in a temporary directory) and build it."""
+    import string
+    if model not in robot_models():
+        raise UserError(f"robot= applies to the models generated per robot "
+                        f"({', '.join(robot_models()) or 'none'}), not to '{model}'")
+    if robot is None:
+        from .robots import shipped
+        raise UserError(f"FMU model '{model}' is generated per robot: give robot= a shipped robot "
+                        f"({', '.join(shipped())}) or a description file (.toml, .urdf)")
+    desc = robot_description(robot)
+    src = FMUS_DIR / model
+    ident = re.sub(r"[^A-Za-z0-9_]", "_", desc.name)
+    template = string.Template((src / "model_template.toml").read_text())
+    text = template.substitute(robot=desc.name.replace('"', "'"), n=desc.n, p=10 * desc.n)
+    values: dict[str, object] = {
+        "theta": desc.parameters(friction=False).tolist(),
+        "gravity": desc.gravity.tolist(),
+        "viscous": [lk.viscous for lk in desc.links],
+        "coulomb": [lk.coulomb for lk in desc.links],
+    }
+    values.update(start_values or {})
+    headers = {"robot_kinematics.h": kinematics_header(desc), **dict(extra_headers or {})}
+    with tempfile.TemporaryDirectory(prefix=f"cosim-{model}-{ident}-") as tmp:
+        gen = Path(tmp) / model
+        gen.mkdir()
+        for f in _model_sources(src):
+            shutil.copyfile(f, gen / f.name)
+        (gen / "model.toml").write_text(text)
+        return build(f"{model}_{ident}", fmi_version=fmi_version, out_dir=out_dir,
+                     source_dir=gen, start_values=values, extra_headers=headers)

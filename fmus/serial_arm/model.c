@@ -1,0 +1,156 @@
+/* Serial revolute arm of ARM_N joints (see README.md):
+ *
+ *     D(q) ddq = tau + tau_ext - C(q, dq) dq - g(q) - F_v dq - F_c tanh(dq / eps)
+ *
+ * D by the composite-rigid-body algorithm and C dq + g by Newton-Euler with zero acceleration
+ * (arm_dynamics.c, the same kernels cosim.robots runs), then a Cholesky solve; no allocation.
+ * The state is the outputs q and dq themselves; RK4 with n_substeps substeps per communication
+ * step, the inputs held over the step. The kinematics come from robot_kinematics.h, generated
+ * from the robot description by cosim/fmu_build.py; theta and gravity are parameters. */
+#include "cosim_model.h"
+
+#include <math.h>
+
+#include "arm_dynamics.h"
+#include "robot_kinematics.h"
+
+#if ARM_N < 1 || ARM_N > ARM_MAX_DOF
+#error "robot_kinematics.h: ARM_N must be 1..ARM_MAX_DOF"
+#endif
+#if N_theta != ARM_LINK_PARAMS * ARM_N
+#error "model.toml and robot_kinematics.h disagree on the number of joints"
+#endif
+
+#define NX (2 * ARM_N)
+
+/* The kinematics with this instance's gravity, and the joint axes (arm_model_init). Built on the
+ * stack for each step: a few hundred copies, nothing next to the dynamics, and no state outside
+ * the instance. */
+static int make_arm(const ModelVars *v, arm_model *arm) {
+    int i, k;
+    arm->n = ARM_N;
+    for (k = 0; k < 3; k++) arm->gravity[k] = v->gravity[k];
+    for (i = 0; i < ARM_N; i++) {
+        for (k = 0; k < 9; k++) {
+            arm->Ra[i][k] = ARM_RA[i][k];
+            arm->Rb[i][k] = ARM_RB[i][k];
+        }
+        for (k = 0; k < 3; k++) {
+            arm->pa[i][k] = ARM_PA[i][k];
+            arm->pb[i][k] = ARM_PB[i][k];
+        }
+    }
+    return arm_model_init(arm);
+}
+
+/* A vector variable of size 1 is a scalar field of ModelVars: address both alike. */
+#if ARM_N == 1
+#define VEC(x) (&(x))
+#else
+#define VEC(x) (x)
+#endif
+
+/* ddq = D^-1 (tau + tau_ext - C dq - g - friction). Returns 0, or -1 if D(q) is not positive
+ * definite (possible only for a theta that is no rigid body). */
+static int acceleration(const ModelVars *v, const arm_model *arm, const double *q,
+                        const double *dq, double *ddq) {
+    const double *tau = VEC(v->tau), *tau_ext = VEC(v->tau_ext);
+    const double *fv = VEC(v->viscous), *fc = VEC(v->coulomb);
+    double u[ARM_N];
+    int i;
+    for (i = 0; i < ARM_N; i++) {
+        /* smoothed Coulomb friction: see README.md, "Friction" */
+        const double coul = v->coulomb_eps > 0.0 ? tanh(dq[i] / v->coulomb_eps)
+                          : (dq[i] > 0.0 ? 1.0 : (dq[i] < 0.0 ? -1.0 : 0.0));
+        u[i] = tau[i] + tau_ext[i] - fv[i] * dq[i] - fc[i] * coul;
+    }
+    return arm_forward_dynamics(arm, v->theta, ARM_GRAVITY, q, dq, u, ddq);
+}
+
+/* x = (q, dq); dx/dt = (dq, ddq). */
+static int derivative(const ModelVars *v, const arm_model *arm, const double x[NX], double dx[NX]) {
+    int i;
+    for (i = 0; i < ARM_N; i++) dx[i] = x[ARM_N + i];
+    return acceleration(v, arm, x, x + ARM_N, dx + ARM_N);
+}
+
+CosimStatus model_initialize(Model *m) {
+    ModelVars *v = &m->v;
+    arm_model arm;
+    double ddq[ARM_N];
+    int i;
+    if (v->n_substeps < 1)
+        return cosim_log(m, COSIM_ERROR, "n_substeps = %d, must be >= 1", (int)v->n_substeps);
+    if (!(v->coulomb_eps >= 0.0) || !isfinite(v->coulomb_eps))
+        return cosim_log(m, COSIM_ERROR, "coulomb_eps = %g, must be finite and >= 0",
+                         v->coulomb_eps);
+    for (i = 0; i < 3; i++)
+        if (!isfinite(v->gravity[i]))
+            return cosim_log(m, COSIM_ERROR, "gravity[%d] = %g is not finite", i + 1, v->gravity[i]);
+    for (i = 0; i < ARM_N; i++) {
+        if (!(VEC(v->viscous)[i] >= 0.0) || !isfinite(VEC(v->viscous)[i]))
+            return cosim_log(m, COSIM_ERROR, "viscous[%d] = %g, must be finite and >= 0", i + 1,
+                             VEC(v->viscous)[i]);
+        if (!(VEC(v->coulomb)[i] >= 0.0) || !isfinite(VEC(v->coulomb)[i]))
+            return cosim_log(m, COSIM_ERROR, "coulomb[%d] = %g, must be finite and >= 0", i + 1,
+                             VEC(v->coulomb)[i]);
+        if (!isfinite(VEC(v->q0)[i]) || !isfinite(VEC(v->dq0)[i]))
+            return cosim_log(m, COSIM_ERROR, "q0[%d] or dq0[%d] is not finite", i + 1, i + 1);
+    }
+    for (i = 0; i < N_theta; i++)
+        if (!isfinite(v->theta[i]))
+            return cosim_log(m, COSIM_ERROR, "theta[%d] = %g is not finite", i + 1, v->theta[i]);
+    if (make_arm(v, &arm) != 0)
+        return cosim_log(m, COSIM_ERROR, "ARM_N = %d is outside 1..%d", ARM_N, ARM_MAX_DOF);
+    for (i = 0; i < ARM_N; i++) {
+        VEC(v->q)[i] = VEC(v->q0)[i];
+        VEC(v->dq)[i] = VEC(v->dq0)[i];
+    }
+    if (acceleration(v, &arm, VEC(v->q), VEC(v->dq), ddq) != 0)
+        return cosim_log(m, COSIM_ERROR, "the inertia matrix D(q0) of the parameters theta is not "
+                         "positive definite (theta is not a rigid body)");
+    return COSIM_OK;
+}
+
+CosimStatus model_step(Model *m, double t, double h) {
+    ModelVars *v = &m->v;
+    arm_model arm;
+    double x[NX], k1[NX], k2[NX], k3[NX], k4[NX], y[NX];
+    const double dt = h / v->n_substeps;
+    int i, k, rc = 0;
+    make_arm(v, &arm);
+    for (i = 0; i < ARM_N; i++) {
+        x[i] = VEC(v->q)[i];
+        x[ARM_N + i] = VEC(v->dq)[i];
+    }
+    for (k = 0; k < v->n_substeps && rc == 0; k++) {
+        rc |= derivative(v, &arm, x, k1);
+        for (i = 0; i < NX; i++) y[i] = x[i] + 0.5 * dt * k1[i];
+        rc |= derivative(v, &arm, y, k2);
+        for (i = 0; i < NX; i++) y[i] = x[i] + 0.5 * dt * k2[i];
+        rc |= derivative(v, &arm, y, k3);
+        for (i = 0; i < NX; i++) y[i] = x[i] + dt * k3[i];
+        rc |= derivative(v, &arm, y, k4);
+        for (i = 0; i < NX; i++) x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    }
+    if (rc != 0)
+        return cosim_log(m, COSIM_ERROR, "D(q) is not positive definite during the step from "
+                         "t = %g (theta is not a rigid body)", t);
+    for (i = 0; i < NX; i++)
+        if (!isfinite(x[i]))
+            return cosim_log(m, COSIM_ERROR, "the state is not finite after the step from t = %g "
+                             "(the torques are too large for the step size?)", t);
+    for (i = 0; i < ARM_N; i++) {
+        VEC(v->q)[i] = x[i];
+        VEC(v->dq)[i] = x[ARM_N + i];
+    }
+    return COSIM_OK;
+}
+
+void model_outputs(Model *m) {
+    ModelVars *v = &m->v;
+    arm_model arm;
+    make_arm(v, &arm);
+    /* D(q) was positive definite at this state (checked by the step or the initialization) */
+    acceleration(v, &arm, VEC(v->q), VEC(v->dq), VEC(v->ddq));
+}
