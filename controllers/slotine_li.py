@@ -59,6 +59,7 @@ class SlotineLi(PythonBlock):
         self._lam = diagonal(self.Lambda)
         self._kd = diagonal(self.K_D)
         self._g = diagonal(self.Gamma_inv)
+        self._h = None
 
     def initial_state(self):
         return self._theta_hat0.copy()
@@ -71,25 +72,29 @@ class SlotineLi(PythonBlock):
             e, de = q - q_d, dq - dq_d
             lam = self._lam
             if lam is not None:
-                v = dq_d - lam * e
+                r = de + lam * e            # r = q' - v, v = q_d' - Lambda e
                 a = ddq_d - lam * de
             else:
-                v = dq_d - self.Lambda @ e
-                a = ddq_d - self.Lambda @ de
-            r = dq - v
+                r = de + self.Lambda.dot(e)
+                a = ddq_d - self.Lambda.dot(de)
+            v = dq - r
             self._memo = (self.robot.regressor(q, dq, v, a), r)
             self._memo_u = u
         return self._memo
 
+    # ndarray.dot rather than @: on 2 x 4 arrays the matmul ufunc's overhead is most of the cost.
     def output(self, t, x, u):
         Y, r = self._terms(u)
         kd = self._kd
-        return (Y @ x - (kd * r if kd is not None else self.K_D @ r), x)
+        return (Y.dot(x) - (kd * r if kd is not None else self.K_D.dot(r)), x)
 
     def update(self, t, x, u, h):
         Y, r = self._terms(u)
-        g = self._g
-        return x - h * (g * (r @ Y) if g is not None else self.Gamma_inv @ (r @ Y))
+        if h != self._h:
+            self._h = h
+            self._hG = h * self._g if self._g is not None else h * self.Gamma_inv
+        hG = self._hG
+        return x - (hG * r.dot(Y) if self._g is not None else hG.dot(r.dot(Y)))
 
     def lyapunov(self, x, u, D, theta):
         """V of eqs. 86 and 99 (for tests): 1/2 r^T D r + 1/2 theta_tilde^T Gamma theta_tilde."""

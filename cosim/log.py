@@ -45,6 +45,7 @@ Rerun is imported lazily: a log without sink (``path=None``, no viewer) never im
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from collections.abc import Callable, Mapping, Sequence
@@ -114,6 +115,9 @@ class Arm:
 
     q: str
     fk: Callable[[np.ndarray], np.ndarray]
+    frames: Callable[[np.ndarray], np.ndarray] | None = None
+    """Optional ``frames(q)``: the link frames 0..n of one configuration, (n + 1, 4, 4), drawn as
+    small red-green-blue axis triads at ``/world/arm/frames``."""
 
 
 @dataclass(frozen=True)
@@ -539,6 +543,31 @@ class RunLog:
                                      *rr.Points3D.columns(positions=pts.reshape(-1, 3)).partition(
                                          np.full(n_frames, n_points))],
                             recording=rec, strict=True)
+            if path == "/world/arm" and self.layout.arm.frames is not None:
+                self._send_frames(times, data[:, sl], pts)
+
+    def _send_frames(self, times, q: np.ndarray, pts: np.ndarray) -> None:
+        """Link frames from forward kinematics as axis triads (x red, y green, z blue)."""
+        rr = _rr()
+        try:
+            F = np.stack([np.asarray(self.layout.arm.frames(qi), dtype=float) for qi in q])
+            if F.ndim != 4 or F.shape[2:] != (4, 4):
+                raise ValueError(f"frames returned shape {F.shape[1:]}, expected (n + 1, 4, 4)")
+        except Exception as exc:  # noqa: BLE001 - drawing must not stop the run
+            self._event(0.0, f"link frames not drawn: {exc}", "WARN")
+            self.layout = dataclasses.replace(self.layout, arm=dataclasses.replace(self.layout.arm, frames=None))
+            return
+        N, m = F.shape[:2]
+        reach = float(np.linalg.norm(pts[0] - pts[0, :1], axis=1).max()) or 1.0
+        scale = 0.12 * reach
+        origins = np.repeat(F[:, :, :3, 3], 3, axis=1)                      # (N, 3m, 3)
+        vectors = (scale * np.swapaxes(F[:, :, :3, :3], 2, 3)).reshape(N, 3 * m, 3)  # columns = axes
+        colors = np.tile(np.array([[230, 60, 60], [60, 200, 60], [70, 110, 240]], np.uint8), (m, 1))
+        rr.send_columns("/world/arm/frames", indexes=times,
+                        columns=[*rr.Arrows3D.columns(origins=origins.reshape(-1, 3).astype(np.float32),
+                                                      vectors=vectors.reshape(-1, 3).astype(np.float32),
+                                                      colors=np.tile(colors, (N, 1))).partition(np.full(N, 3 * m))],
+                        recording=self.rec, strict=True)
 
 
 def _ns(t: float) -> np.timedelta64:

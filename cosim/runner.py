@@ -31,6 +31,7 @@ class Built:
     theta_true: np.ndarray | None
     arm_fk: Callable[[np.ndarray], np.ndarray] | None
     theta_names: tuple[str, ...] | None
+    arm_frames: Callable[[np.ndarray], np.ndarray] | None = None
 
     def close(self) -> None:
         for b in self.blocks:
@@ -50,8 +51,8 @@ def build(scn: Scenario) -> Built:
             b.close()
         raise
     roles = _roles(scn, master)
-    theta_true, theta_names, fk = _extras(scn, master, roles)
-    return Built(scn, blocks, master, roles, theta_true, fk, theta_names)
+    theta_true, theta_names, fk, frames = _extras(scn, master, roles)
+    return Built(scn, blocks, master, roles, theta_true, fk, theta_names, frames)
 
 
 def _roles(scn: Scenario, master: Master) -> dict[str, str]:
@@ -107,7 +108,8 @@ def _extras(scn: Scenario, master: Master, roles: dict[str, str]):
         if robot_model is not None and len(getattr(robot_model, "param_names", ())) == p:
             names = tuple(robot_model.param_names)
     fk = getattr(robot_model, "link_points", None)
-    return theta_true, names, fk
+    frames = getattr(robot_model, "fkine_all", None)
+    return theta_true, names, fk, frames
 
 
 def open_log(built: Built, rrd: Path | None, *, spawn: bool = False, connect: str | None = None):
@@ -116,7 +118,8 @@ def open_log(built: Built, rrd: Path | None, *, spawn: bool = False, connect: st
 
     scn, r = built.scenario, built.roles
     signals = [Signal(n, p.size, p.unit, p.description) for n, p in built.master.signals()]
-    arm = Arm(q=r["q"], fk=built.arm_fk) if built.arm_fk is not None and "q" in r else None
+    arm = (Arm(q=r["q"], fk=built.arm_fk, frames=built.arm_frames)
+           if built.arm_fk is not None and "q" in r else None)
     layout = Layout(q=r.get("q"), q_d=r.get("q_d"), tau=r.get("tau"), theta_hat=r.get("theta_hat"),
                     theta_true=built.theta_true, theta_names=built.theta_names, arm=arm)
     meta = {"scenario": scn.name, "file": scn.file, "t_end": scn.t_end, "step": scn.step,
@@ -127,12 +130,13 @@ def open_log(built: Built, rrd: Path | None, *, spawn: bool = False, connect: st
 
 
 def chunk_rows(scn: Scenario) -> int:
-    """Rows per chunk: about 200 chunks per run, between 1024 and 16384 rows. Rerun keeps a small
-    index entry per chunk and entity until the file is closed, so long runs use long chunks."""
+    """Rows per chunk: about 200 chunks per run, between 4096 and 16384 rows. Sending costs about
+    0.1 ms per chunk and entity whatever its length, and Rerun keeps a small index entry per chunk
+    and entity until the file is closed, so long chunks are cheaper and keep memory flat."""
     if scn.logging.chunk_rows:
         return scn.logging.chunk_rows
     rows = (scn.t_end - scn.t_start) / scn.step / scn.logging.every
-    return int(min(16384, max(1024, rows // 200)))
+    return int(min(16384, max(4096, rows // 200)))
 
 
 def default_rrd_path(scn: Scenario, out_dir: str | Path | None) -> Path:

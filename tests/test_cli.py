@@ -117,3 +117,24 @@ def test_user_fmu_by_path_with_explicit_port_mapping(tmp_path):
     res = cosim.run(p, t_end=0.5, log=False, overrides={"logging.q": "robot.angles"})
     ref = cosim.run(SCEN, t_end=0.5, log=False)
     np.testing.assert_allclose(res["robot.angles"], ref["robot.q"], atol=1e-14)
+
+
+def test_puma_run_logs_the_arm_and_its_link_frames(tmp_path):
+    import rerun as rr
+    res = cosim.run(ROOT / "scenarios" / "computed_torque_puma560.toml", t_end=0.5, out_dir=tmp_path)
+    assert res.ok and rerun_verify(res.rrd).returncode == 0
+    entities = {c.entity_path for c in rr.chunk.RrdReader(res.rrd).stream()}
+    assert {"/world/arm", "/world/arm/frames", "/robot/q/6", "/tracking/e/6"} <= entities
+
+
+def test_ctrl_c_keeps_the_log_readable_up_to_the_interrupt(tmp_path):
+    def progress(t):
+        if t > 0.5:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        cosim.run(SCEN, out_dir=tmp_path, progress=progress, keep=False)
+    f = next(tmp_path.glob("*.rrd"))
+    assert rerun_verify(f).returncode == 0
+    t, y = read_scalars(f, "/robot/q/1")
+    assert 0.5 <= t[-1] < 1.0 and len(t) > 500

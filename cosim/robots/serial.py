@@ -371,6 +371,9 @@ class BaseParameterModel:
     def link_points(self, q):
         return self.model.link_points(q)
 
+    def fkine_all(self, q):
+        return self.model.fkine_all(q)
+
 
 # --- loaders ---------------------------------------------------------------------------------------
 

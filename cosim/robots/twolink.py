@@ -68,7 +68,7 @@ class SlotineLi2Link:
         return np.zeros(2)
 
     def inverse_dynamics(self, q, dq, ddq, theta=None):
-        return self.regressor(q, dq, dq, ddq) @ (self.theta if theta is None else theta)
+        return self.regressor(q, dq, dq, ddq).dot(self.theta if theta is None else theta)
 
     def forward_dynamics(self, q, dq, tau, theta=None):
         """q'' = D^-1 (tau - C dq - g), by Cramer's rule on the 2 x 2 system."""
