@@ -93,3 +93,21 @@ def test_fmu_and_python_block_agree_to_integration_accuracy():
     a, b = cosimulated(1e-3, "fmu"), cosimulated(1e-3, "block")
     assert np.abs(a["robot.q"] - b["robot.q"]).max() < 1e-9
     assert np.abs(a["controller.theta_hat"] - b["controller.theta_hat"]).max() < 1e-8
+
+
+def test_multirate_1khz_controller_beside_5khz_plant():
+    """The controller and reference at 1 kHz (rate 5) beside the plant stepped at 5 kHz: the
+    torque is held for five plant steps, which is the 1 kHz loop again, with the plant
+    integrated on a finer grid (the FMU's RK4 substeps make that difference tiny)."""
+    single = cosim.run(SCENARIO, t_end=1.0, step=1e-3, log=False)
+    multi = cosim.run(SCENARIO, t_end=1.0, step=2e-4, log=False,
+                      overrides={"controller.rate": 5, "reference.rate": 5,
+                                 "components.robot.params.n_substeps": 2})
+    assert multi.time.size == 5 * (single.time.size - 1) + 1
+    sub = slice(None, None, 5)
+    np.testing.assert_allclose(multi.time[sub], single.time, atol=1e-12)
+    np.testing.assert_allclose(multi["robot.q"][sub], single["robot.q"], atol=1e-9)
+    # the controller's output is held between its own steps
+    tau = multi["controller.tau"]
+    for j in range(1, 5):
+        np.testing.assert_array_equal(tau[j::5][: tau[::5].shape[0] - 1], tau[::5][:-1])

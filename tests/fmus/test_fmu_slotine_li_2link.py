@@ -282,3 +282,21 @@ def test_make_reference_script_reproduces_reference_csv(reference):
     spec.loader.exec_module(module)
     rows = module.solve(t_end=0.5)
     np.testing.assert_allclose(rows, reference[: len(rows)], rtol=0, atol=1e-13)
+
+
+@VERSIONS
+def test_fmu_alone_matches_the_python_block_alone(arm_fmus, fmi_version):
+    """fmpy.simulate_fmu of the FMU against the Python block driven by hand through its pure
+    functions (no master): same RK4, same held input, so the same numbers to rounding."""
+    from cosim.plants.arms import SlotineLiArm
+
+    y = simulate(arm_fmus[fmi_version], fmi_version, 2.0)
+    blk = SlotineLiArm("robot")
+    x = blk.initial_state()
+    rows = []
+    for k in range(y.shape[0]):
+        u = (np.asarray(tau_signal(k * H), float),)
+        q, dq, _ = blk.output(k * H, x, u)
+        rows.append(np.concatenate([q, dq]))
+        x = blk.update(k * H, x, u, H)
+    np.testing.assert_allclose(y[:, 1:5], np.array(rows), rtol=0, atol=1e-12)
