@@ -165,6 +165,9 @@ def bench_scenario(tmp: Path):
     rows["log"] = best(lambda: cosim.run(SCENARIO, out_dir=tmp, keep=False), 5)
     rows["nolog"] = best(lambda: cosim.run(SCENARIO, log=False, keep=False), 5)
     rows["python-control"] = best(python_control_loop, 2)
+    # the same over 60 s: the per-step cost of logging without its fixed set-up (open, blueprint, close)
+    rows["log60"] = best(lambda: cosim.run(SCENARIO, t_end=60.0, out_dir=tmp, keep=False), 3)
+    rows["nolog60"] = best(lambda: cosim.run(SCENARIO, t_end=60.0, log=False, keep=False), 3)
     return rows
 
 
@@ -217,7 +220,10 @@ def main() -> None:
         print(f"    real-time factor with logging   {10 / log_b:6.1f}x  (target >= 50x: "
               f"{'met' if 10 / log_b >= 50 else 'NOT met'})")
         over = log_b / nolog_b - 1
-        print(f"    logging overhead                {over * 100:6.1f} %  (target <= 15 %: {'met' if over <= 0.15 else 'NOT met'})")
+        print(f"    logging overhead, 10 s run      {over * 100:6.1f} %  (target <= 15 %: {'met' if over <= 0.15 else 'NOT met'})")
+        l60, n60 = r["log60"][0], r["nolog60"][0]
+        print(f"    logging overhead, 60 s run      {(l60 / n60 - 1) * 100:6.1f} %  ({n60 / 6e4 * 1e6:.1f} us/step without, "
+              f"{l60 / 6e4 * 1e6:.1f} us/step with logging; {60 / l60:.1f}x real time)")
 
     if not a.skip_memory:
         long_ = 360.0 if a.quick else 3600.0
