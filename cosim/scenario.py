@@ -37,6 +37,7 @@ file, the field path and what was expected.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -289,7 +290,6 @@ def _component(name: str, where: str, tbl: Any, path: Path, f: str) -> Component
             isinstance(v, list) and v and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v))
         if not ok:
             raise _err("expected a number or a list of numbers (a constant input)", f, f"{where}.inputs.{inp}")
-    robot = _robot(tbl, kind, ref, where, path, f)
     if kind == "fmu":
         if not (ref.endswith(".fmu") or "/" in ref or "\\" in ref):
             pass  # a model name of fmus/, resolved (built) in build()
@@ -300,6 +300,13 @@ def _component(name: str, where: str, tbl: Any, path: Path, f: str) -> Component
         if cls is None:
             raise _err(f"unknown {'generator' if kind == 'generator' else 'block type'} '{ref}' "
                        f"(known: {', '.join(registry.names())})", f, f"{where}.{kind}")
+    robot = _robot(tbl, kind, ref, where, path, f)
+    if robot is not None and kind != "fmu":
+        # the same key works for the Python block of the same plant: swapping is one edit
+        if "robot" in params:
+            raise _err("'robot' is given both here and in params", f, f"{where}.robot")
+        params = {**params, "robot": robot}
+        robot = None
     return ComponentSpec(name=name, where=where, kind="fmu" if kind == "fmu" else "block", ref=ref,
                          params=params, rate=rate, inputs=inputs, ports=ports, fmi_version=fmi_version,
                          robot=robot)
@@ -310,6 +317,9 @@ def _robot(tbl: dict, kind: str, ref: str, where: str, path: Path, f: str) -> st
     for an FMU generated per robot (``fmu = "serial_arm"``) and only there; checked here."""
     from . import fmu_build
     per_robot = kind == "fmu" and ref in fmu_build.robot_models()
+    if kind != "fmu" and "robot" in tbl:
+        cls = registry.get(ref)
+        per_robot = cls is not None and "robot" in {fl.name for fl in dataclasses.fields(cls.Params)}
     if "robot" not in tbl:
         if per_robot:
             from .robots import shipped
@@ -319,8 +329,8 @@ def _robot(tbl: dict, kind: str, ref: str, where: str, path: Path, f: str) -> st
         return None
     if not per_robot:
         models = ", ".join(f"fmu = '{m}'" for m in fmu_build.robot_models()) or "none"
-        raise _err(f"'robot' applies only to an FMU generated per robot ({models}); "
-                   "a Python block takes it in params", f, f"{where}.robot")
+        raise _err(f"'robot' applies only to a plant generated per robot ({models}, or a block "
+                   "with a robot parameter such as block = 'serial_arm')", f, f"{where}.robot")
     robot = convert(tbl["robot"], str, f"{where}.robot", f)
     if Path(robot).suffix.lower() in (".toml", ".urdf") or "/" in robot or "\\" in robot:
         robot = str(path.parent / robot) if not Path(robot).is_absolute() else robot

@@ -117,9 +117,9 @@ def test_a_description_file_relative_to_the_scenario(tmp_path):
     (lambda t: t.replace("ROBOT", '"bad.toml"'), "components.robot.robot", "mass must be >= 0"),
     (lambda t: t.replace('robot = ROBOT\n', ""), "components.robot.robot", "generated per robot"),
     (lambda t: t.replace('fmu = "serial_arm"', 'fmu = "slotine_li_2link"').replace("ROBOT", '"puma560"'),
-     "components.robot.robot", "applies only to an FMU generated per robot"),
-    (lambda t: t.replace('fmu = "serial_arm"', 'block = "serial_arm"').replace("ROBOT", '"puma560"'),
-     "components.robot.robot", "a Python block takes it in params"),
+     "components.robot.robot", "applies only to a plant generated per robot"),
+    (lambda t: t.replace('fmu = "serial_arm"', 'block = "slotine_li_2link"').replace("ROBOT", '"puma560"'),
+     "components.robot.robot", "or a block with a robot parameter"),
 ])
 def test_robot_key_errors_name_the_field(tmp_path, edit, field, message):
     src = Path(load("planar3").description.source).read_text()
@@ -141,3 +141,12 @@ def test_scenario_peak_speed_and_acceleration(puma_run):
     ddq_d = puma_run.data[:, puma_run.columns["reference.ddq_d"]]
     assert np.abs(dq_d[:, 4]).max() == pytest.approx(1.875 * d[4] / 2.0, rel=1e-5)
     assert np.abs(ddq_d[:, 4]).max() == pytest.approx(10 / math.sqrt(3) * d[4] / 4.0, rel=1e-4)
+
+
+def test_swapping_the_arm_fmu_for_the_python_block_is_one_edit():
+    """`robot = ...` serves the FMU and the Python block alike, so only the kind changes."""
+    import cosim
+    path = Path(__file__).parents[2] / "scenarios" / "computed_torque_puma560.toml"
+    a = cosim.run(path, t_end=0.3, log=False)
+    b = cosim.run(path, t_end=0.3, log=False, overrides={"components.robot.block": "serial_arm"})
+    assert np.abs(a["robot.q"] - b["robot.q"]).max() < 1e-9
