@@ -7,7 +7,7 @@ input held over the step).
 
 from __future__ import annotations
 
-import math
+import dataclasses
 from dataclasses import field
 
 import numpy as np
@@ -33,15 +33,9 @@ class SlotineLiArm(PythonBlock):
     feedthrough: dict = {}
 
     @params_dataclass
-    class Params:
-        m1: float = 1.0
-        l1: float = 1.0
-        me: float = 2.0
-        delta_e: float = math.radians(30.0)
-        I1: float = 0.12
-        lc1: float = 0.5
-        Ie: float = 0.25
-        lce: float = 0.6
+    class Params(SlotineLiParams):
+        """The physical parameters of :class:`SlotineLiParams`, the initial state, RK4 substeps."""
+
         q0: Vector = field(default_factory=lambda: np.zeros(2))
         dq0: Vector = field(default_factory=lambda: np.zeros(2))
         n_substeps: int = 10
@@ -59,7 +53,7 @@ class SlotineLiArm(PythonBlock):
         super().__init__(name, params, rate=rate)
         p = self.params
         self.model = SlotineLi2Link(SlotineLiParams(
-            m1=p.m1, l1=p.l1, me=p.me, delta_e=p.delta_e, I1=p.I1, lc1=p.lc1, Ie=p.Ie, lce=p.lce))
+            **{f.name: getattr(p, f.name) for f in dataclasses.fields(SlotineLiParams)}))
         self.substeps = p.n_substeps
 
     def initial_state(self):

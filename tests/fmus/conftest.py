@@ -4,7 +4,6 @@ name for either FMI version."""
 
 from __future__ import annotations
 
-import os
 import shutil
 from pathlib import Path
 
@@ -19,19 +18,6 @@ from fmpy.fmi3 import FMU3Slave
 from cosim.fmu_build import FMUS_DIR, build, load_model
 
 ARM = "slotine_li_2link"
-
-
-@pytest.fixture(scope="session", autouse=True)
-def fmu_cache(tmp_path_factory) -> Path:
-    """Builds of this test session go to a fresh cache, never the user's."""
-    path = tmp_path_factory.mktemp("fmu_cache")
-    old = os.environ.get("COSIM_FMU_CACHE")
-    os.environ["COSIM_FMU_CACHE"] = str(path)
-    yield path
-    if old is None:
-        os.environ.pop("COSIM_FMU_CACHE", None)
-    else:
-        os.environ["COSIM_FMU_CACHE"] = old
 
 
 @pytest.fixture(scope="session")

@@ -29,7 +29,7 @@ def as_block(text: str) -> str:
 
 
 @pytest.fixture(scope="module")
-def puma_run(plant_fmu_cache):
+def puma_run(fmu_cache):
     return cosim.run(PUMA, log=False)
 
 
