@@ -33,12 +33,6 @@ def _overrides(items: list[str]) -> dict[str, str]:
     return out
 
 
-def _fmt(v) -> str:
-    import numpy as np
-    a = np.atleast_1d(v)
-    return "  ".join(f"{x:10.4g}" for x in a)
-
-
 def _summary(res, out) -> None:
     import numpy as np
     m = res.metrics

@@ -51,14 +51,6 @@ def check_archive(path: Path) -> None:
             raise FMUFileError(f"{path}: not an FMU: the archive has no modelDescription.xml")
 
 
-class _Var:
-    __slots__ = ("name", "vr", "type", "causality", "unit", "start", "size", "var")
-
-    def __init__(self, name, vr, type_, causality, unit, start, size, var):
-        self.name, self.vr, self.type, self.causality = name, vr, type_, causality
-        self.unit, self.start, self.size, self.var = unit, start, size, var
-
-
 def _unit(v) -> str:
     if getattr(v, "unit", None):
         return v.unit
