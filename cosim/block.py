@@ -63,6 +63,7 @@ class Block:
     def __init__(self, name: str, *, rate: int = 1) -> None:
         self.name = name
         self.rate = int(rate)
+        self.comm_step: float | None = None  # the master's step h, set when it takes the block
         self._vals: list[Any] = []
         self._in_slots: tuple[int, ...] = ()
         self._out_slots: tuple[int, ...] = ()
@@ -184,6 +185,13 @@ class PythonBlock(Block):
     def derivative(self, t: float, x: np.ndarray, u: tuple) -> np.ndarray:
         raise NotImplementedError
 
+    def output_batch(self, t: np.ndarray) -> tuple | None:
+        """Optional, for a block with no inputs and no state (a source such as a trajectory):
+        every output at the times ``t`` (N,) at once, as arrays (N, size) in declared order. The
+        block then computes its outputs a few thousand steps ahead in one vectorised call instead
+        of one call per step; the values must equal those of ``output``."""
+        return None
+
     def update(self, t: float, x: np.ndarray, u: tuple, h: float) -> np.ndarray:
         """Default: RK4 of ``derivative`` over h with ``substeps`` substeps and u held."""
         n = self.substeps
@@ -212,11 +220,36 @@ class PythonBlock(Block):
         if self._out_slots and self._out_slots != tuple(range(o0, o0 + len(self._out_slots))):
             raise CosimError(f"block '{self.name}': output slots must be contiguous")
 
+    BATCH = 2048  # steps a source block computes ahead
+
     def start(self, t0: float) -> None:
         self.x = np.asarray(self.initial_state(), dtype=float)
         self._has_x = self.x.size > 0
         self.u = tuple(np.zeros(p.size) for p in self.inputs)
+        self._t0 = t0
+        self._rows: list = []
+        self._row_t = np.zeros(0)
+        self._i = 0
+        self._batched = (not self.inputs and not self._has_x and self.comm_step is not None
+                         and type(self).output_batch is not PythonBlock.output_batch)
         self._write(t0)
+
+    def _fill(self, t: float) -> bool:
+        """Compute the outputs of the next BATCH steps of this block from t (on the master's
+        grid t0 + k h, computed as the master does, so the times compare equal)."""
+        h, m = self.comm_step, self.rate
+        k = round((t - self._t0) / h)
+        times = self._t0 + (k + m * np.arange(self.BATCH, dtype=float)) * h
+        if times[0] != t:
+            return False
+        ys = self.output_batch(times)
+        if ys is None or len(ys) != len(self.outputs):
+            self._batched = False
+            return False
+        self._rows = list(zip(*(list(np.ascontiguousarray(y, dtype=float)) for y in ys)))
+        self._row_t = times
+        self._i = 0
+        return True
 
     def _write(self, t: float) -> None:
         y = self.output(t, self.x, self.u)
@@ -232,6 +265,13 @@ class PythonBlock(Block):
         return bool(self._has_x)
 
     def refresh(self, t: float) -> None:
+        if self._batched:
+            i = self._i
+            if i < len(self._rows) and self._row_t[i] == t or self._fill(t):
+                i = self._i
+                self._vals[self._out_slice] = self._rows[i]
+                self._i = i + 1
+                return
         if self._has_state:
             self._vals[self._out_slice] = self.output(t, self.x, self.u)
 

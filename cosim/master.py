@@ -149,6 +149,7 @@ class Master:
                 raise ScenarioError(f"rate must be a whole number >= 1 (a multiple of the step), got {b.rate}",
                                     file=file, field=f"components.{b.name}.rate")
             self.by_name[b.name] = b
+            b.comm_step = self.h
         self.connections = list(connections)
         self.constants = dict(constants or {})
         self._check_connections()

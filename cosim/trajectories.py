@@ -66,6 +66,14 @@ class Cosine(Trajectory):
             q_d = q_d + p.offset
         return (q_d, A * (w * s), A * (w * w * c))
 
+    def output_batch(self, t):
+        p = self.params
+        w = 2.0 * math.pi * p.frequency
+        c, s = np.cos(w * t)[:, None], np.sin(w * t)[:, None]
+        A = p.amplitude
+        q_d = A * (1.0 - c) + (p.offset if p.offset is not None else 0.0)
+        return (q_d, A * (w * s), A * (w * w * c))
+
 
 @register("quintic")
 class Quintic(Trajectory):
@@ -101,6 +109,14 @@ class Quintic(Trajectory):
         s = min(max((t - self.params.t_start) / T, 0.0), 1.0)
         s3 = s * s * s
         pos = s3 * (10.0 - 15.0 * s + 6.0 * s * s)
+        vel = 30.0 * s * s * (1.0 - s) ** 2 / T
+        acc = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / (T * T)
+        return (self._q0 + pos * self._dq, vel * self._dq, acc * self._dq)
+
+    def output_batch(self, t):
+        T = self.params.duration
+        s = np.clip((t - self.params.t_start) / T, 0.0, 1.0)[:, None]
+        pos = s ** 3 * (10.0 - 15.0 * s + 6.0 * s * s)
         vel = 30.0 * s * s * (1.0 - s) ** 2 / T
         acc = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / (T * T)
         return (self._q0 + pos * self._dq, vel * self._dq, acc * self._dq)

@@ -59,3 +59,30 @@ def test_cosine_is_example_9_2():
     np.testing.assert_allclose(q, np.array([math.pi / 6, math.pi / 4]) * (1 - math.cos(math.pi / 2)))
     eps = 1e-6
     np.testing.assert_allclose(dq, (c.output(0.25 + eps, None, ())[0] - c.output(0.25 - eps, None, ())[0]) / (2 * eps), rtol=1e-6)
+
+
+@pytest.mark.parametrize("block", [
+    Cosine("r", Cosine.Params(amplitude=np.array([0.3, -0.2, 0.1]), frequency=1.7, offset=np.array([1.0, 0.0, -1.0]))),
+    Quintic("r", Quintic.Params(q_start=np.array([0.0, 1.0]), q_end=np.array([1.0, -1.0]), duration=0.7, t_start=0.2)),
+])
+def test_batched_outputs_equal_the_per_step_outputs(block):
+    t = np.linspace(0.0, 2.0, 401)
+    batch = block.output_batch(t)
+    for i in (0, 57, 200, 400):
+        for yb, y in zip(batch, block.output(float(t[i]), None, ())):
+            np.testing.assert_allclose(yb[i], y, rtol=1e-13, atol=1e-15)
+
+
+def test_a_source_block_through_the_master_computes_ahead_and_stays_on_the_grid():
+    from cosim.master import Master, Recorder
+    from cosim.results import MemorySink
+    for rate in (1, 3):
+        blk = Cosine("r", rate=rate)
+        blk.BATCH = 16  # several refills within the run
+        m = Master([blk], [], 1e-3)
+        mem = MemorySink()
+        rec = Recorder(["r.q_d"], [2], [mem], chunk=50)
+        m.run(0.1, recorder=rec)
+        t, d = mem.arrays(2)
+        held = np.array([blk.output(float(t[(i // rate) * rate]), None, ())[0] for i in range(len(t))])
+        np.testing.assert_allclose(d, held, rtol=1e-13, atol=1e-15)
