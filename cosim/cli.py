@@ -123,7 +123,8 @@ def cmd_blocks(a) -> int:
         doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
         print(f"{name}: {doc}")
         for fname, tdesc, default in params.describe(cls.Params):
-            print(f"    {fname:<14} {tdesc:<24} default {default!r}".replace("\n", " "))
+            shown = default if isinstance(default, str) and default.startswith(("(", "diagonal")) else repr(default)
+            print(f"    {fname:<12} {tdesc:<34} {shown}")
     return EXIT_OK
 
 
@@ -175,6 +176,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("\ninterrupted; the log was flushed up to this point", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into head & co.
+        sys.stderr.close()
+        return EXIT_OK
     except CosimError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_RUN

@@ -27,8 +27,13 @@ def _is_number(v: Any) -> bool:
 
 
 def _describe(tp: Any) -> str:
+    if get_origin(tp) in (Union, types.UnionType):
+        args = [a for a in get_args(tp) if a is not type(None)]
+        return f"{_describe(args[0])} (optional)"
+    if get_origin(tp) is typing.Literal:
+        return "one of " + ", ".join(repr(c) for c in get_args(tp))
     return {float: "a number", int: "an integer", bool: "true or false", str: "a string",
-            Vector: "a list of numbers", Matrix: "a matrix (list of rows) or a list (its diagonal)"}.get(
+            Vector: "a list of numbers", Matrix: "a matrix (rows) or its diagonal"}.get(
         tp, getattr(tp, "__name__", str(tp)))
 
 
@@ -112,5 +117,9 @@ def describe(params_cls: type) -> list[tuple[str, str, Any]]:
     for f in dataclasses.fields(params_cls):
         default = f.default if f.default is not dataclasses.MISSING else (
             f.default_factory() if f.default_factory is not dataclasses.MISSING else "(required)")  # type: ignore[misc]
+        if isinstance(default, np.ndarray):
+            d = np.diag(default) if default.ndim == 2 else None
+            default = (f"diagonal {d.tolist()}" if d is not None and np.array_equal(default, np.diag(d))
+                       else default.tolist())
         rows.append((f.name, _describe(hints[f.name]), default))
     return rows
