@@ -73,6 +73,10 @@ class Block:
     outputs: Sequence[Port] = ()
     feedthrough: dict[str, tuple[str, ...]] = {}
 
+    # True when io() publishes every output again (not only the feedthrough ones), so the master
+    # may skip refresh() when no one reads the state outputs before this block's io().
+    io_publishes_state: ClassVar[bool] = False
+
     # -- derived structure --
     def in_port(self, name: str) -> Port | None:
         return next((p for p in self.inputs if p.name == name), None)
@@ -161,6 +165,7 @@ class PythonBlock(Block):
     """
 
     kind: ClassVar[str] = "python"
+    io_publishes_state: ClassVar[bool] = True
 
     @dataclass(frozen=True)
     class Params:
@@ -173,7 +178,6 @@ class PythonBlock(Block):
         self.params = params if params is not None else type(self).Params()
         self.x: np.ndarray = np.zeros(0)
         self.u: tuple = ()
-        self.n_outputs_state = 0
 
     # -- model functions, overridden by subclasses --
     def initial_state(self) -> np.ndarray:
@@ -252,10 +256,15 @@ class PythonBlock(Block):
         return True
 
     def _write(self, t: float) -> None:
+        """The first outputs, checked once: a wrong count or shape would corrupt the master's slots."""
         y = self.output(t, self.x, self.u)
-        if len(y) != len(self.outputs):
-            raise CosimError(f"block '{self.name}': output() returned {len(y)} values, "
-                             f"expected {len(self.outputs)} ({', '.join(p.name for p in self.outputs)})")
+        if not isinstance(y, tuple) or len(y) != len(self.outputs):
+            raise CosimError(f"block '{self.name}': output() must return a tuple of {len(self.outputs)} "
+                             f"arrays ({', '.join(p.name for p in self.outputs)}), got {y!r:.80}")
+        for p, v in zip(self.outputs, y):
+            if not isinstance(v, np.ndarray) or v.shape != (p.size,):
+                raise CosimError(f"block '{self.name}': output '{p.name}' must be a 1-D array of "
+                                 f"{p.size} values, got {type(v).__name__} of shape {np.shape(v)}")
         self._vals[self._out_slice] = y
 
     def needs_io(self) -> bool:

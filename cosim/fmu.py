@@ -32,7 +32,9 @@ from .errors import FMUError, FMUFileError, ScenarioError
 _STATUS2 = {0: "fmi2OK", 1: "fmi2Warning", 2: "fmi2Discard", 3: "fmi2Error", 4: "fmi2Fatal", 5: "fmi2Pending"}
 _STATUS3 = {0: "fmi3OK", 1: "fmi3Warning", 2: "fmi3Discard", 3: "fmi3Error", 4: "fmi3Fatal"}
 _INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
-_REAL_TYPES = ("Real", "Float64", "Float32")
+_REAL_TYPES = ("Real", "Float64")     # port types: what the fast path gets and sets
+_INT_TYPES = ("Integer", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64", "UInt64",
+              "Enumeration")
 
 
 def check_archive(path: Path) -> None:
@@ -150,7 +152,7 @@ class FMUBlock(Block):
                 for v in vs:
                     if v.type not in _REAL_TYPES:
                         raise FMUFileError(f"{self.path}: {cause} '{v.name}' is of type {v.type}; "
-                                           f"only real-valued ports are supported")
+                                           f"ports must be Real (FMI 2.0) or Float64 (FMI 3.0)")
                 units = {_unit(v) for v in vs}
                 size = sum(_size(v) for v in vs)
                 ports[cause].append(Port(pname, size, units.pop() if len(units) == 1 else "",
@@ -188,11 +190,26 @@ class FMUBlock(Block):
             if len(vals) != n:
                 raise ScenarioError(f"'{key}' has {n} entries, got {len(vals)}", file=self._file,
                                     field=f"{self._where}.params.{key}")
+            where = f"{self._where}.params.{key}"
             for v in vs:
                 if v.causality == "output" or v.variability == "constant":
                     raise ScenarioError(f"'{v.name}' is a{'n' if v.causality == 'output' else ''} "
                                         f"{v.causality if v.causality == 'output' else 'constant'}; "
-                                        f"it cannot be set", file=self._file, field=f"{self._where}.params.{key}")
+                                        f"it cannot be set", file=self._file, field=where)
+                if v.type in _REAL_TYPES + ("Float32",):
+                    ok, want = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in vals), "a number"
+                elif v.type in _INT_TYPES:
+                    ok, want = all(isinstance(x, int) and not isinstance(x, bool) for x in vals), "an integer"
+                elif v.type == "Boolean":
+                    ok, want = all(isinstance(x, bool) for x in vals), "true or false"
+                elif v.type == "String":
+                    ok, want = all(isinstance(x, str) for x in vals), "a string"
+                else:
+                    ok, want = False, f"a type this framework can set (not {v.type})"
+                if not ok:
+                    raise ScenarioError(f"'{v.name}' is {v.type}: expected {want}"
+                                        f"{' per entry' if len(vals) > 1 else ''}, got {value!r}",
+                                        file=self._file, field=where)
 
     def _param_vars(self, key: str):
         if key in self._vars:
@@ -222,7 +239,9 @@ class FMUBlock(Block):
                 if t in _REAL_TYPES:
                     (fmu.setReal(vr, [float(x) for x in chunk]) if self.fmi_version == 2
                      else fmu.setFloat64(vr, [float(x) for x in chunk]))
-                elif t in ("Integer", "Int32", "Int64", "Int16", "Int8", "UInt32", "UInt64", "Enumeration"):
+                elif t == "Float32":
+                    fmu.setFloat32(vr, [float(x) for x in chunk])
+                elif t in _INT_TYPES:
                     if self.fmi_version == 2:
                         fmu.setInteger(vr, [int(x) for x in chunk])
                     else:
@@ -277,9 +296,12 @@ class FMUBlock(Block):
         except Exception as exc:
             self.close()
             raise self._error(exc, fn) from None
-        self._bind_fast_calls()
-        self.refresh(t0)
-        # feedthrough outputs are published at the first io()
+        try:
+            self._bind_fast_calls()
+            self.refresh(t0)  # feedthrough outputs are published at the first io()
+        except BaseException:
+            self.close()
+            raise
 
     def _bind_fast_calls(self) -> None:
         """Bind refresh/io/advance as closures over preallocated ctypes buffers.
@@ -313,7 +335,7 @@ class FMUBlock(Block):
         block = self.name
 
         def fail(function, st, t):
-            raise FMUError("the FMU reported an error (see its log messages above)", block=block,
+            raise FMUError("the FMU reported an error (its log messages, if any, are printed above)", block=block,
                            function=function, status=status.get(st, str(st)), time=t)
 
         def buffers(kind, ports, idx):
@@ -388,10 +410,15 @@ class FMUBlock(Block):
             self._keep.extend(flags)
             a1, a2, a3, a4 = (ctypes.addressof(x) for x in flags)
 
+            terminate = flags[1]
+
             def advance(t, H):
                 st = step_f(c, t, H, True, a1, a2, a3, a4)
-                if st > 1:
+                if st > 1 or terminate.value:
                     self._t = t
+                    if st <= 1:
+                        raise FMUError("the FMU asked to terminate the simulation "
+                                       "(terminateSimulation = true)", block=block, function=names[2], time=t)
                     fail(names[2], st, t)
         self.advance = advance  # type: ignore[method-assign]
 

@@ -105,8 +105,7 @@ class Recorder:
         i = int(rows[0])
         col = int(np.flatnonzero(bad[i])[0])
         sig = self.names[int(np.searchsorted(self.offsets, col, side="right")) - 1]
-        what = "is not finite" if not np.isfinite(d[i, col]) else f"exceeds {bound:g} in magnitude"
-        return float(self.t[i]), sig, what
+        return float(self.t[i]), sig, _beyond_text(d[i, col], bound)
 
     def flush(self) -> None:
         n = self.n
@@ -309,10 +308,11 @@ class Master:
         errstate.__enter__()
         try:
             for b in self.blocks:
+                started.append(b)  # closed even if its start fails halfway
                 b.start(t0)
-                started.append(b)
             phases = self._schedule()  # bound after start: FMUs bind their per-step calls then
             P = len(phases)
+            phase = phases.__getitem__ if P <= self.MAX_PHASES else self._phase
             if recorder is not None:
                 rows = [recorder.data[i, :recorder.width] for i in range(recorder.chunk)]
                 rec_t = recorder.t
@@ -325,10 +325,10 @@ class Master:
             next_progress = progress_every
             while True:
                 t = t0 + k * h
-                io_j, adv_j, ref_j = phases[k % P]
+                io_j, adv_j, ref_j = phase(k % P)
                 for f in io_j:
                     f(t)
-                if recorder is not None and k % record_every == 0:
+                if recorder is not None and (k % record_every == 0 or k == n_steps):
                     i = recorder.n
                     rec_t[i] = t
                     np.concatenate(rec_get(vals), out=rows[i])
@@ -387,20 +387,26 @@ class Master:
                     b.close()
         return stats
 
+    MAX_PHASES = 4096
+
     def _schedule(self) -> list[tuple[list, list, list]]:
         """Per-step call lists for each phase k mod P, P the least common multiple of the rates:
         which blocks do io and advance at step k, and which publish their state at step k + 1.
-        Blocks that have nothing to do in a call (no inputs, no state) are left out."""
+        Blocks that have nothing to do in a call (no inputs, no state) are left out. For rates
+        whose P is huge, only the placeholder list is returned and :meth:`_phase` computes each
+        step's lists on the fly."""
         P = math.lcm(*(b.rate for b in self.blocks)) if self.blocks else 1
-        refreshers = [b for b in self.blocks if self._needs_refresh(b)]
-        phases = []
-        for j in range(P):
-            io_j = [b.io for b in self.order if j % b.rate == 0 and b.needs_io()]
-            adv_j = [(b.advance, b.rate * self.h) for b in self.blocks
-                     if j % b.rate == 0 and b.needs_advance()]
-            ref_j = [b.refresh for b in refreshers if (j + 1) % b.rate == 0]
-            phases.append((io_j, adv_j, ref_j))
-        return phases
+        self._refreshers = [b for b in self.blocks if self._needs_refresh(b)]
+        self._io_blocks = [b for b in self.order if b.needs_io()]
+        self._adv_blocks = [b for b in self.blocks if b.needs_advance()]
+        if P > self.MAX_PHASES:
+            return [None] * P  # type: ignore[list-item]
+        return [self._phase(j) for j in range(P)]
+
+    def _phase(self, j: int) -> tuple[list, list, list]:
+        return ([b.io for b in self._io_blocks if j % b.rate == 0],
+                [(b.advance, b.rate * self.h) for b in self._adv_blocks if j % b.rate == 0],
+                [b.refresh for b in self._refreshers if (j + 1) % b.rate == 0])
 
     def _needs_refresh(self, b: Block) -> bool:
         """A block's state outputs must be published after its step, unless the block also has
@@ -408,7 +414,7 @@ class Master:
         publishes all of its outputs again)."""
         if not b.state_outputs:
             return False
-        if not b.feedthrough_outputs:
+        if not b.feedthrough_outputs or not b.io_publishes_state:
             return True
         pos = {blk.name: i for i, blk in enumerate(self.order)}
         state = {b.outputs[i].name for i in b.state_outputs}
@@ -420,9 +426,9 @@ class Master:
     def _beyond(self, bound: float) -> str:
         """'robot.q is not finite' for the first output beyond the bound now, else ''."""
         for (b, p), i in self.slot.items():
-            m = np.max(np.abs(self.vals[i])) if np.size(self.vals[i]) else 0.0
+            m = np.max(np.abs(self.vals[i]))
             if not m < bound:
-                return f"{b}.{p} " + ("is not finite" if not math.isfinite(m) else f"exceeds {bound:g} in magnitude")
+                return f"{b}.{p} {_beyond_text(m, bound)}"
         return ""
 
     @staticmethod
@@ -436,10 +442,13 @@ class Master:
         for s in slots:
             m = np.max(np.abs(vals[s]))
             if not m < bound:
-                name = next(f"{b}.{p}" for (b, p), i in self.slot.items() if i == s)
-                what = "is not finite" if not math.isfinite(m) else f"exceeds {bound:g} in magnitude"
-                b, p = name.split(".")
-                raise DivergedError(f"diverged at t = {t:.6g} s: {name} {what}", time=t, block=b, port=p)
+                b, p = next(key for key, i in self.slot.items() if i == s)
+                raise DivergedError(f"diverged at t = {t:.6g} s: {b}.{p} {_beyond_text(m, bound)}",
+                                    time=t, block=b, port=p)
+
+
+def _beyond_text(value: float, bound: float) -> str:
+    return "is not finite" if not math.isfinite(value) else f"exceeds {bound:g} in magnitude"
 
 
 def _find_cycle(succ: dict[str, list[str]]) -> list[str] | None:

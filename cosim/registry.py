@@ -35,7 +35,7 @@ def register(name: str) -> Callable[[B], B]:
         other = _REGISTRY.get(name)
         if other is not None and other is not cls and other.__qualname__ != cls.__qualname__:
             raise TypeError(f"block type '{name}' is registered twice: {other} and {cls}")
-        cls.type_name = name  # type: ignore[attr-defined]
+        cls.type_name = name  # type: ignore[attr-defined]  # the name scenarios use, for summaries
         _REGISTRY[name] = cls
         return cls
 

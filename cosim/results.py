@@ -92,6 +92,7 @@ class Result:
     message: str = ""
     rrd: Path | None = None
     roles: dict[str, str] = field(default_factory=dict)
+    components: dict[str, str] = field(default_factory=dict)   # name -> what it was
 
     def __getitem__(self, name: str) -> np.ndarray:
         try:

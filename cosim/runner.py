@@ -8,7 +8,6 @@ closes every FMU and flushes the Rerun log up to the failure.
 from __future__ import annotations
 
 import datetime as _dt
-import time as _time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -97,8 +96,8 @@ def _extras(scn: Scenario, master: Master, roles: dict[str, str]):
         if theta_true is None:
             plant = master.by_name.get(roles.get("q", "").split(".")[0])
             cand = plant.true_parameters().get("theta") if plant is not None else None
-            if cand is None and robot_model is not None:
-                cand = robot_model.theta
+            if cand is None and robot_model is not None and _nominal(scn, plant):
+                cand = robot_model.theta  # an FMU at its default physical parameters
             theta_true = cand
         if theta_true is not None and np.size(theta_true) != p:
             if lg.theta_true is not None:
@@ -110,6 +109,16 @@ def _extras(scn: Scenario, master: Master, roles: dict[str, str]):
     fk = getattr(robot_model, "link_points", None)
     frames = getattr(robot_model, "fkine_all", None)
     return theta_true, names, fk, frames
+
+
+_STATE_PARAMS = {"q0", "dq0", "n_substeps", "coulomb_eps"}
+
+
+def _nominal(scn: Scenario, plant) -> bool:
+    """Whether a plant that cannot report its parameters runs at the nominal ones: none of its
+    physical parameters is changed by the scenario (only the initial state and the integration)."""
+    spec = next((c for c in scn.components if plant is not None and c.name == plant.name), None)
+    return spec is not None and set(spec.params) <= _STATE_PARAMS
 
 
 def open_log(built: Built, rrd: Path | None, *, spawn: bool = False, connect: str | None = None):
@@ -127,6 +136,14 @@ def open_log(built: Built, rrd: Path | None, *, spawn: bool = False, connect: st
     return RunLog(signals, layout=layout, path=rrd, spawn=spawn, connect=connect,
                   recording_name=scn.name, chunk_rows=chunk_rows(scn), metadata=meta,
                   scenario_text=scn.text, scenario_file=scn.file)
+
+
+def describe_block(b: Block) -> str:
+    """'fmu slotine_li_2link.fmu (FMI 2.0)' or 'python slotine_li': what a component was, for
+    results, summaries and tests."""
+    if b.kind == "fmu":
+        return f"fmu {b.path.name} (FMI {b.md.fmiVersion})"  # type: ignore[attr-defined]
+    return f"python {getattr(type(b), 'type_name', type(b).__name__)}"
 
 
 def chunk_rows(scn: Scenario) -> int:
@@ -167,14 +184,13 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
     built = build(scn)
     master = built.master
     sig = master.signals()
-    names, sizes = [n for n, _ in sig], [p.size for _, p in sig]
-    # columns for metrics
-    offs = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
-    col = {n: slice(int(offs[i]), int(offs[i + 1])) for i, n in enumerate(names)}
+    recorder = Recorder([n for n, _ in sig], [p.size for _, p in sig], [], chunk=chunk_rows(scn))
+    col = {n: recorder.column(n) for n, _ in sig}
     r = built.roles
     metrics = MetricsSink(col.get(r.get("q", "")), col.get(r.get("q_d", "")), col.get(r.get("tau", "")))
     mem = MemorySink() if keep else None
-    sinks: list[Any] = [metrics] + ([mem] if mem else [])
+    sinks = recorder.sinks
+    sinks += [metrics] + ([mem] if mem else [])
     do_log = scn.logging.enabled if log is None else log
     rrd: Path | None = None
     rlog = None
@@ -185,15 +201,13 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
             sinks.append(rlog)
         if on_start:
             on_start(built, rrd)
-        recorder = Recorder(names, sizes, sinks, chunk=chunk_rows(scn))
-        wall0 = _time.perf_counter()
         stats: RunStats = master.run(scn.t_end, t0=scn.t_start, recorder=recorder,
                                      record_every=scn.logging.every, progress=progress,
                                      diverge_bound=scn.diverge_bound)
-        wall = _time.perf_counter() - wall0
     except KeyboardInterrupt:
         if rlog is not None:
             rlog.close(f"interrupted at t = {rlog.t_last:.6g} s")
+        built.close()
         raise
     except BaseException as exc:
         if rlog is not None:
@@ -205,10 +219,12 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
         rlog.close(stats.message if stats.status != "completed" else None)
     m = metrics.metrics()
     sim_time = stats.t_end - scn.t_start
+    wall = stats.wall_time  # the master's loop, including starting the blocks
     m["wall_time"] = wall
     m["sim_time"] = sim_time
     m["real_time_factor"] = sim_time / wall if wall > 0 else float("inf")
     m["steps"] = stats.steps
     t, data = mem.arrays(recorder.width) if mem else (np.zeros(0), np.zeros((0, recorder.width)))
     return Result(scenario=scn.name, time=t, data=data, columns=col, metrics=m, status=stats.status,
-                  message=stats.message, rrd=rrd, roles=dict(r))
+                  message=stats.message, rrd=rrd, roles=dict(r),
+                  components={b.name: describe_block(b) for b in built.blocks})

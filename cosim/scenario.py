@@ -153,6 +153,9 @@ def apply_overrides(data: dict, overrides: dict[str, Any] | None, file: str) -> 
         if keys[-1] in _KIND_KEYS:  # swapping what a component is: the new kind replaces the old
             for other in _KIND_KEYS - {keys[-1]}:
                 d.pop(other, None)
+            if keys[-1] != "fmu":
+                for fmu_only in ("ports", "fmi_version"):
+                    d.pop(fmu_only, None)
     return data
 
 
@@ -367,7 +370,9 @@ def build_block(spec: ComponentSpec, file: str) -> Block:
     params = parse(cls.Params, spec.params, f"{spec.where}.params", file)
     try:
         return cls(spec.name, params, rate=spec.rate)
-    except UserError as exc:
-        raise _err(str(exc), file, f"{spec.where}.params") from None
-    except (ValueError, TypeError) as exc:
-        raise _err(str(exc), file, f"{spec.where}.params") from None
+    except (UserError, ValueError, TypeError) as exc:
+        # a block's check names its parameter first ("Lambda must be 2 x 2"): point at that field
+        first = str(exc).split(" ", 1)[0]
+        names = {fl.name for fl in dataclasses.fields(cls.Params)}
+        where = f"{spec.where}.params" + (f".{first}" if first in names else "")
+        raise _err(str(exc), file, where) from None

@@ -85,12 +85,15 @@ def test_check_prints_the_structure(capsys):
 def test_swap_robot_to_python_block_by_one_entry():
     a = cosim.run(SCEN, t_end=1.0, log=False)
     b = cosim.run(SCEN, t_end=1.0, log=False, overrides={"components.robot.block": "slotine_li_2link"})
+    assert a.components["robot"] == "fmu slotine_li_2link.fmu (FMI 2.0)"
+    assert b.components["robot"] == "python slotine_li_2link"
     assert np.abs(a["robot.q"] - b["robot.q"]).max() < 1e-9
 
 
 def test_fmi3_build_of_the_arm_runs_through_the_master():
     a = cosim.run(SCEN, t_end=1.0, log=False)
     b = cosim.run(SCEN, t_end=1.0, log=False, overrides={"components.robot.fmi_version": 3})
+    assert b.components["robot"] == "fmu slotine_li_2link_fmi3.fmu (FMI 3.0)"
     assert np.abs(a["robot.q"] - b["robot.q"]).max() < 1e-12
 
 
@@ -138,3 +141,63 @@ def test_ctrl_c_keeps_the_log_readable_up_to_the_interrupt(tmp_path):
     assert rerun_verify(f).returncode == 0
     t, y = read_scalars(f, "/robot/q/1")
     assert 0.5 <= t[-1] < 1.0 and len(t) > 500
+
+
+def test_true_parameters_are_shown_only_when_known(tmp_path):
+    """The nominal a1..a4 stand beside the estimates for the FMU at its default parameters, not
+    once the scenario changes the arm's mass; then logging.theta_true says what they are."""
+    from cosim import runner, scenario
+    nominal = runner.build(scenario.load(SCEN))
+    changed = runner.build(scenario.load(SCEN, {"components.robot.params.me": 3.0}))
+    given = runner.build(scenario.load(SCEN, {"components.robot.params.me": 3.0,
+                                               "logging.theta_true": [4.0, 1.3, 1.5, 0.9]}))
+    try:
+        np.testing.assert_allclose(nominal.theta_true, [3.34, 0.97, 1.0392305, 0.6], rtol=1e-6)
+        assert changed.theta_true is None
+        np.testing.assert_allclose(given.theta_true, [4.0, 1.3, 1.5, 0.9])
+    finally:
+        for b in (nominal, changed, given):
+            b.close()
+
+
+def test_block_output_of_the_wrong_shape_is_named():
+    from cosim.block import Port, PythonBlock
+    from cosim.master import Master
+
+    class Bad(PythonBlock):
+        outputs = (Port("y", 2),)
+
+        def output(self, t, x, u):
+            return (np.zeros(3),)
+
+    with pytest.raises(cosim.CosimError, match="block 'bad': output 'y' must be a 1-D array of 2 values"):
+        Master([Bad("bad")], [], 0.1).run(1.0)
+
+
+def test_fmu_with_mixed_feedthrough_outputs_keeps_its_state_outputs_fresh(tmp_path):
+    """An FMU whose ddq depends directly on tau (declared in model.toml) and whose q, dq do not:
+    q and dq must still follow the state when nothing reads them before the FMU's io."""
+    from cosim import fmu_build
+    from cosim.fmu import FMUBlock
+    from cosim.master import Master, Recorder
+    from cosim.results import MemorySink
+
+    src = shutil.copytree(fmu_build.FMUS_DIR / "slotine_li_2link", tmp_path / "slotine_li_2link")
+    toml = src / "model.toml"
+    text = toml.read_text()
+    line = next(l for l in text.splitlines() if l.startswith("ddq "))
+    toml.write_text(text.replace(line, line.replace("description =", 'depends_on = ["tau"], description =')))
+    path = fmu_build.build("slotine_li_2link", source_dir=src, out_dir=tmp_path / "out")
+    blk = FMUBlock("robot", path)
+    assert blk.feedthrough == {"ddq": ("tau",)}
+    m = Master([blk], [], 1e-3, constants={("robot", "tau"): [1.0, 0.0]})
+    mem = MemorySink()
+    rec = Recorder(["robot.q", "robot.ddq"], [2, 2], [mem], chunk=64)
+    assert m.run(0.2, recorder=rec).status == "completed"
+    t, d = mem.arrays(4)
+    assert np.all(np.diff(d[:, 0])[1:] > 0)          # q1 keeps moving under a constant torque
+    ref = cosim.run(SCEN, t_end=0.2, log=False, overrides={
+        "connections": [], "components.robot.inputs": {"tau": [1.0, 0.0]},
+        "controller.block": "constant", "controller.params": {"value": [0.0]},
+        "reference.generator": "constant", "reference.params": {"value": [0.0]}})
+    np.testing.assert_allclose(d[:, :2], ref["robot.q"], atol=1e-12)

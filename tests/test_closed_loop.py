@@ -91,6 +91,7 @@ def test_example_9_2_tracking_accuracy():
 
 def test_fmu_and_python_block_agree_to_integration_accuracy():
     a, b = cosimulated(1e-3, "fmu"), cosimulated(1e-3, "block")
+    assert a.components["robot"].startswith("fmu") and b.components["robot"].startswith("python")
     assert np.abs(a["robot.q"] - b["robot.q"]).max() < 1e-9
     assert np.abs(a["controller.theta_hat"] - b["controller.theta_hat"]).max() < 1e-8
 

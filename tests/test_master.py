@@ -99,7 +99,10 @@ def test_algebraic_loop_is_refused_naming_blocks_and_ports():
 
 
 def test_loop_through_a_state_block_is_fine():
-    Master([Gain("a"), Integrator("b")], C("a.y -> b.u", "b.y -> a.u"), 0.1)
+    m = Master([Gain("a", Gain.Params(k=-1.0)), Integrator("b", Integrator.Params(x0=1.0))],
+               C("a.y -> b.u", "b.y -> a.u"), 0.1)
+    stats, t, s = record(m, 1.0)
+    assert stats.status == "completed" and s["b.y"][-1, 0] == pytest.approx(0.9 ** 10)
 
 
 @pytest.mark.parametrize("conns, needle", [
