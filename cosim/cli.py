@@ -74,6 +74,8 @@ def cmd_run(a) -> int:
         res = runner.run(a.scenario, t_end=a.t_end, step=a.step, overrides=_overrides(a.set),
                          out_dir=a.out, log=False if a.no_log else None, spawn=a.spawn,
                          connect=a.connect, keep=False, progress=progress, on_start=on_start)
+        if bar is not None and res.status == "completed":
+            bar.update(bar.total - bar.n)  # the last progress call comes a little before the end
     finally:
         if bar is not None:
             bar.close()
