@@ -15,8 +15,6 @@ def tracking_inputs(n: int) -> tuple[Port, ...]:
 
 def square(name: str, M: np.ndarray, n: int, *, positive: bool = True) -> np.ndarray:
     """Check a gain matrix: n x n, symmetric positive definite when ``positive``."""
-    if M.ndim == 1 and M.size == 1:
-        M = M[0] * np.eye(n)
     if M.shape != (n, n):
         raise ValueError(f"{name} must be {n} x {n} (or a list of {n} diagonal entries), got shape {M.shape}")
     if positive:

@@ -153,7 +153,8 @@ class PythonBlock(Block):
         the state at t0 (an empty array for a stateless block; the default).
     ``output(self, t, x, u) -> tuple[np.ndarray, ...]``
         every output, in declared order; ``u`` is a tuple of the inputs in declared order.
-        Outputs not declared as feedthrough must not depend on ``u``.
+        Outputs not declared as feedthrough may use ``u`` only as the input held over the last
+        step (as the arms' ``ddq`` does), never the input of the current instant.
     ``derivative(self, t, x, u) -> np.ndarray``
         for continuous state: dx/dt. The block is integrated with classic RK4, ``substeps`` per
         step, with ``u`` held (zero-order hold).

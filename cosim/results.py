@@ -41,15 +41,20 @@ class MetricsSink:
     def __init__(self, q: slice | None, q_d: slice | None, tau: slice | None) -> None:
         self.q, self.q_d, self.tau = q, q_d, tau
         self.n = 0
+        self.blown = False
         self.sum_e2: np.ndarray | None = None
         self.max_e: np.ndarray | None = None
         self.max_tau: np.ndarray | None = None
 
     def write(self, t, data) -> None:
+        if self.blown:
+            return
         finite = np.isfinite(data).all(1)
         if not finite.all():  # a diverged run: the statistics are of the rows before it blew up
-            data, t = data[finite], t[finite]
-            if not len(t):
+            n = int(np.argmin(finite))
+            data, t = data[:n], t[:n]
+            self.blown = True
+            if not n:
                 return
         if self.q is not None and self.q_d is not None:
             e = data[:, self.q] - data[:, self.q_d]

@@ -294,9 +294,7 @@ def _component(name: str, where: str, tbl: Any, path: Path, f: str) -> Component
         if not ok:
             raise _err("expected a number or a list of numbers (a constant input)", f, f"{where}.inputs.{inp}")
     if kind == "fmu":
-        if not (ref.endswith(".fmu") or "/" in ref or "\\" in ref):
-            pass  # a model name of fmus/, resolved (built) in build()
-        else:
+        if _is_path(ref):  # else a model name of fmus/, resolved (built) in build_block()
             ref = str((path.parent / ref).resolve()) if not Path(ref).is_absolute() else ref
     else:
         cls = registry.get(ref)
@@ -344,12 +342,17 @@ def _robot(tbl: dict, kind: str, ref: str, where: str, path: Path, f: str) -> st
     return robot
 
 
+def _is_path(ref: str) -> bool:
+    """An FMU given by path (anything ending in .fmu or with a folder), not a model of fmus/."""
+    return ref.endswith(".fmu") or "/" in ref or "\\" in ref
+
+
 def build_block(spec: ComponentSpec, file: str) -> Block:
     """Instantiate one component (building a project FMU from ``fmus/`` if needed)."""
     if spec.kind == "fmu":
         from .fmu import FMUBlock
         path = spec.ref
-        if not (path.endswith(".fmu") or "/" in path or "\\" in path):
+        if not _is_path(path):
             from . import fmu_build
             try:
                 path = str(fmu_build.resolve(path, spec.fmi_version, robot=spec.robot))

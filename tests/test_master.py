@@ -149,3 +149,13 @@ def test_divergence_is_reported_with_its_time_not_raised():
     t_div = float(stats.message.split("t = ")[1].split(" ")[0])
     assert 0.45 < t_div < 0.48
     assert "g.y exceeds" in stats.message
+
+
+def test_metrics_stop_at_the_first_non_finite_row():
+    from cosim.results import MetricsSink
+    m = MetricsSink(slice(0, 1), slice(1, 2), slice(2, 3))
+    m.write(np.arange(3.0), np.array([[1.0, 0.0, 2.0], [3.0, 0.0, 1.0], [np.inf, 0.0, 5.0]]))
+    m.write(np.arange(3.0, 4.0), np.array([[100.0, 0.0, 100.0]]))   # after the blow-up: ignored
+    out = m.metrics()
+    assert out["max_e"][0] == 3.0 and out["max_tau"][0] == 2.0
+    assert out["rms_e"][0] == pytest.approx(np.sqrt((1 + 9) / 2))
