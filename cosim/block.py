@@ -55,7 +55,10 @@ class Block:
     """Master-facing interface shared by Python blocks and FMUs.
 
     Subclasses set ``inputs``, ``outputs`` and ``feedthrough`` (output name -> names of the inputs it
-    depends on at the same instant; outputs not listed depend on none).
+    depends on at the same instant). An output that is not listed depends on *every* input: a block
+    that forgets the declaration is ordered after its sources (safe), instead of silently reading
+    its inputs one step late. A block with state outputs (a plant, a delay) declares them, e.g.
+    ``feedthrough = {"q": (), "dq": ()}``, or with :func:`state_outputs`.
     """
 
     kind: ClassVar[str] = "block"
@@ -71,7 +74,7 @@ class Block:
     # -- declared by subclasses (instance or class attributes) --
     inputs: Sequence[Port] = ()
     outputs: Sequence[Port] = ()
-    feedthrough: dict[str, tuple[str, ...]] = {}
+    feedthrough: dict[str, tuple[str, ...]] = {}   # not listed: depends on every input
 
     # True when io() publishes every output again (not only the feedthrough ones), so the master
     # may skip refresh() when no one reads the state outputs before this block's io().
@@ -84,15 +87,20 @@ class Block:
     def out_port(self, name: str) -> Port | None:
         return next((p for p in self.outputs if p.name == name), None)
 
+    def depends_on(self, output: str) -> tuple[str, ...]:
+        """The inputs that ``output`` depends on at the same instant (every input unless declared)."""
+        ft = self.feedthrough.get(output)
+        return tuple(p.name for p in self.inputs) if ft is None else tuple(ft)
+
     @property
     def feedthrough_outputs(self) -> tuple[int, ...]:
         """Indices of outputs that depend on some input at the same instant."""
-        return tuple(i for i, p in enumerate(self.outputs) if self.feedthrough.get(p.name))
+        return tuple(i for i, p in enumerate(self.outputs) if self.depends_on(p.name))
 
     @property
     def state_outputs(self) -> tuple[int, ...]:
         """Indices of outputs that depend on no input at the same instant."""
-        return tuple(i for i, p in enumerate(self.outputs) if not self.feedthrough.get(p.name))
+        return tuple(i for i, p in enumerate(self.outputs) if not self.depends_on(p.name))
 
     def bind(self, vals: list[Any], in_slots: Sequence[int], out_slots: Sequence[int]) -> None:
         """Called once by the master: where this block reads its inputs and writes its outputs."""
@@ -146,7 +154,8 @@ def _gather(slots: tuple[int, ...]):
 class PythonBlock(Block):
     """A block written as pure functions of (t, x, u).
 
-    Subclasses declare ``inputs``, ``outputs``, ``feedthrough`` and a frozen dataclass ``Params``,
+    Subclasses declare ``inputs``, ``outputs``, ``feedthrough`` (by default every output depends
+    on every input) and a frozen dataclass ``Params``,
     and implement:
 
     ``initial_state(self) -> np.ndarray``
@@ -293,6 +302,11 @@ class PythonBlock(Block):
     def advance(self, t: float, H: float) -> None:
         if self._has_x:
             self.x = self.update(t, self.x, self.u, H)
+
+
+def state_outputs(*names: str) -> dict[str, tuple[str, ...]]:
+    """A ``feedthrough`` declaration for outputs that depend on no input at the same instant."""
+    return {n: () for n in names}
 
 
 def params_dataclass(cls: type) -> type:

@@ -177,7 +177,7 @@ class FMUBlock(Block):
                 d.update(all_inputs)
             else:
                 d.update(in_of_var[id(v)] for v in u.dependencies if id(v) in in_of_var)
-        self.feedthrough = {k: tuple(sorted(v)) for k, v in dep.items() if v}
+        self.feedthrough = {p.name: tuple(sorted(dep.get(p.name, ()))) for p in self.outputs}
 
     def _check_params(self) -> None:
         for key, value in self._params.items():

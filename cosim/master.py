@@ -214,7 +214,7 @@ class Master:
     def _order(self) -> list[Block]:
         # Port graph: output -> connected inputs; input -> outputs of the same block that depend on it.
         def deps(b: Block, out: str) -> tuple[str, ...]:
-            return tuple(b.feedthrough.get(out, ()))
+            return b.depends_on(out)
 
         # Find an algebraic loop (a cycle through feedthrough) and name it.
         succ: dict[str, list[str]] = {}

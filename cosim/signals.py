@@ -119,6 +119,7 @@ class Delay(PythonBlock):
             raise ValueError(f"y0 must have {n} entries")
         self.inputs = (Port("u", n),)
         self.outputs = (Port("y", n),)
+        self.feedthrough = {"y": ()}
 
     def initial_state(self):
         return np.zeros(self.params.n) if self.params.y0 is None else self.params.y0.copy()

@@ -36,6 +36,7 @@ class Integrator(PythonBlock):
 
     inputs = (Port("u", 1),)
     outputs = (Port("y", 1),)
+    feedthrough = {"y": ()}
 
     @params_dataclass
     class Params:
@@ -56,6 +57,7 @@ class Sampler(PythonBlock):
 
     inputs = (Port("u", 1),)
     outputs = (Port("y", 1),)
+    feedthrough = {"y": ()}
 
     def initial_state(self):
         return np.array([-1.0])

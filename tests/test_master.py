@@ -159,3 +159,15 @@ def test_metrics_stop_at_the_first_non_finite_row():
     out = m.metrics()
     assert out["max_e"][0] == 3.0 and out["max_tau"][0] == 2.0
     assert out["rms_e"][0] == pytest.approx(np.sqrt((1 + 9) / 2))
+
+
+def test_a_block_that_declares_no_feedthrough_is_ordered_as_if_it_had_all():
+    # The safe default: an output not listed in `feedthrough` depends on every input, so a gain
+    # written without the declaration still gives 2 t at t (not 2 (t - h), one step late).
+    class Forgetful(Gain):
+        feedthrough = {}
+
+    m = Master([Forgetful("g", Gain.Params(k=2.0)), Clock("clock")], C("clock.t -> g.u"), 0.1)
+    assert m.by_name["g"].feedthrough_outputs == (0,)
+    _, t, s = record(m, 1.0)
+    np.testing.assert_allclose(s["g.y"][:, 0], 2.0 * t, rtol=0, atol=1e-12)

@@ -25,7 +25,7 @@ def test_constant_gain_sum_sine():
 
 def test_delay_is_one_step_and_has_no_feedthrough():
     d = Delay("d", Delay.Params(n=1, y0=np.array([7.0])))
-    assert not d.feedthrough
+    assert d.feedthrough_outputs == ()
     x = d.initial_state()
     seen = []
     for k in range(4):

@@ -12,7 +12,7 @@ from dataclasses import field
 
 import numpy as np
 
-from ..block import Port, PythonBlock, params_dataclass
+from ..block import Port, PythonBlock, params_dataclass, state_outputs
 from ..params import Vector
 from ..registry import register
 from ..robots.twolink import SlotineLi2Link, SlotineLiParams
@@ -30,7 +30,7 @@ class SlotineLiArm(PythonBlock):
 
     inputs = (Port("tau", 2, "N.m", "joint torques"),)
     outputs = (Port("q", 2, "rad"), Port("dq", 2, "rad/s"), Port("ddq", 2, "rad/s2"))
-    feedthrough: dict = {}
+    feedthrough = state_outputs("q", "dq", "ddq")
 
     @params_dataclass
     class Params(SlotineLiParams):

@@ -21,7 +21,7 @@ import dataclasses
 
 import numpy as np
 
-from ..block import Port, PythonBlock, params_dataclass
+from ..block import Port, PythonBlock, params_dataclass, state_outputs
 from ..errors import UserError
 from ..params import Vector
 from ..registry import register
@@ -54,7 +54,7 @@ class SerialArmPlant(PythonBlock):
     (rad/s; the Coulomb term is F_c tanh(dq / coulomb_eps), exactly F_c sign(dq) with 0).
     """
 
-    feedthrough: dict = {}
+    feedthrough = state_outputs("q", "dq", "ddq")
 
     @params_dataclass
     class Params:

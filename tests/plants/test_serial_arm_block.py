@@ -46,7 +46,7 @@ def test_registered_with_the_ports_of_the_fmu():
     assert [(p.name, p.size, p.unit) for p in b.inputs] == [("tau", 6, "N.m"), ("tau_ext", 6, "N.m")]
     assert [(p.name, p.size, p.unit) for p in b.outputs] == [
         ("q", 6, "rad"), ("dq", 6, "rad/s"), ("ddq", 6, "rad/s2")]
-    assert b.feedthrough == {} and b.feedthrough_outputs == ()
+    assert b.feedthrough_outputs == ()
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
