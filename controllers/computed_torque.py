@@ -1,51 +1,64 @@
-"""Computed torque (inverse dynamics) with a PD outer loop, known parameters.
+"""Computed torque (inverse dynamics) with a PD or PID outer loop (tutorial section 3.1, eqs. 35-41).
 
-Tutorial section 3.1, eqs. 35-41:
+    tau = D(q) a + C(q, q') q' + g(q) = Y(q, q', q', a) theta_c          (35)
+    a   = q_d'' - K(s) e,   K(s) = K_v s + K_p + K_I / s,   e = q - q_d  (38, 40)
 
-    tau = D(q) a + C(q, q') q' + g(q)            (35)
-    a   = q_d'' - K_v e' - K_p e,  e = q - q_d  (38, 40)
+With theta_c the true parameters, D (q'' - a) = 0 (36), so q'' = a (37) and the error obeys the
+linear, decoupled (s^2 I + K(s)) e = 0 (39): e'' + K_v e' + K_p e = 0 for PD (41), and per joint
+s^3 + K_v s^2 + K_p s + K_I, Hurwitz iff K_v K_p > K_I, for PID (state z' = e).
 
-which gives the linear, decoupled error equation e'' + K_v e' + K_p e = 0 (41).
+``theta_c`` (default: the model's true parameters) are the parameters the law uses: with a wrong
+prior the error stays bounded but does not vanish, the baseline the adaptive laws of section 3.2
+must beat. V = x^T P x with x = (e, e') and P from A^T P + P A + Q = 0 (eq. 50) decreases for PD
+(V' = -x^T Q x; the ``V`` output, with lambda_P = K_v / 4). Measures q, dq.
 """
 
 from __future__ import annotations
 
-from dataclasses import field
-
 import numpy as np
 
-from cosim.block import Port, PythonBlock, params_dataclass
-from cosim.params import Matrix
+from cosim.block import Port
+from cosim.params import Gain, Vector
 from cosim.registry import register
 
-from ._common import diagonal, model, square, tracking_inputs
+from .base import TrackingController, lyapunov_P
 
 
 @register("computed_torque")
-class ComputedTorque(PythonBlock):
-    """Inputs q, dq, q_d, dq_d, ddq_d; output tau. ``model`` names the robot model."""
+class ComputedTorque(TrackingController):
+    """Computed torque, eqs. 35-41, PD or PID; theta_c for a mismatched model. Measures q, dq."""
 
-    @params_dataclass
-    class Params:
-        model: str = "slotine_li_2link"
-        K_p: Matrix = field(default_factory=lambda: np.diag([100.0, 100.0]))
-        K_v: Matrix = field(default_factory=lambda: np.diag([20.0, 20.0]))
+    units = {"K_p": "1/s2", "K_v": "1/s", "K_I": "1/s3"}
+    PSD = ("K_I",)
 
-    def __init__(self, name, params=None, *, rate=1):
-        super().__init__(name, params, rate=rate)
-        self.robot = model(self.params.model)
-        n = self.robot.n
-        self.K_p = square("K_p", self.params.K_p, n)
-        self.K_v = square("K_v", self.params.K_v, n)
-        self.inputs = tracking_inputs(n)
-        self.outputs = (Port("tau", n, "N.m", "joint torques"),)
-        self.feedthrough = {"tau": tuple(p.name for p in self.inputs)}
-        self._kp, self._kv = diagonal(self.K_p), diagonal(self.K_v)
+    class Params(TrackingController.Params):
+        K_p: Gain = 100.0
+        K_v: Gain = 20.0
+        K_I: Gain = 0.0
+        theta_c: Vector | None = None
+
+    def setup(self):
+        self.theta_c = self.vector("theta_c", self.params.theta_c, self.model.theta)
+        self._pid = bool(np.any(self.K_I))
+        if self._pid:
+            bad = np.diag(self.K_v) * np.diag(self.K_p) <= np.diag(self.K_I)
+            if np.any(bad):
+                raise ValueError("K_I must be below K_v K_p per joint for a stable PID loop "
+                                 f"(s^3 + K_v s^2 + K_p s + K_I Hurwitz), joints {np.flatnonzero(bad) + 1}")
+        self.P = lyapunov_P(self.K_p, self.K_v, 0.25 * self.K_v)
+        self.outputs = (self.outputs[0], Port("V", 1, "", "x^T P x, x = (e, e') (eq. 50)", bounded=False))
+
+    def initial_state(self):
+        return np.zeros(self.n if self._pid else 0)          # z = integral of e
 
     def output(self, t, x, u):
-        q, dq, q_d, dq_d, ddq_d = u
-        if self._kp is not None and self._kv is not None:
-            a = ddq_d - self._kv * (dq - dq_d) - self._kp * (q - q_d)
-        else:
-            a = ddq_d - self.K_v @ (dq - dq_d) - self.K_p @ (q - q_d)
-        return (self.robot.inverse_dynamics(q, dq, a),)
+        s = self.signals(t, u)
+        a = s.ddq_d - self.K_v.dot(s.de) - self.K_p.dot(s.e)   # (38, 40)
+        if self._pid:
+            a = a - self.K_I.dot(x)
+        tau = self.model.regressor(s.q, s.dq, s.dq, a).dot(self.theta_c)   # (35)
+        xe = np.concatenate([s.e, s.de])
+        return (tau, np.array([xe.dot(self.P.dot(xe))]))
+
+    def update(self, t, x, u, h):
+        return x + h * (u[0] - u[2])                          # z' = e

@@ -45,6 +45,8 @@ class Port:
     size: int = 1
     unit: str = ""
     description: str = ""
+    bounded: bool = True   # False: exempt from the divergence bound (a Lyapunov function may be
+                           # large); a value that is not finite still ends the run
 
     def __post_init__(self) -> None:
         if self.size < 1:

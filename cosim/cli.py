@@ -124,9 +124,14 @@ def cmd_blocks(a) -> int:
         cls = registry.get(name)
         doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
         print(f"{name}: {doc}")
+        measures = getattr(cls, "measures", None)
+        if measures:
+            print(f"    measures: {', '.join(measures)} (inputs also q_d, dq_d, ddq_d)")
+        units = getattr(cls, "units", {})
         for fname, tdesc, default in params.describe(cls.Params):
             shown = default if isinstance(default, str) and default.startswith(("(", "diagonal")) else repr(default)
-            print(f"    {fname:<12} {tdesc:<34} {shown}")
+            unit = f"  [{units[fname]}]" if fname in units else ""
+            print(f"    {fname:<14} {tdesc:<36} {shown}{unit}")
     return EXIT_OK
 
 

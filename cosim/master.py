@@ -90,6 +90,7 @@ class Recorder:
         return slice(int(self.offsets[i]), int(self.offsets[i + 1]))
 
     bound: float | None = None   # set by the master: a row beyond it means the loop diverged
+    unbounded: np.ndarray | None = None   # per column: exempt from the bound (Port.bounded False)
 
     def first_beyond(self, bound: float) -> tuple[float, str, str] | None:
         """(time, signal, what) of the first buffered row with a value beyond ``bound`` or not finite."""
@@ -97,8 +98,9 @@ class Recorder:
         if not n or not self.width:
             return None
         d = self.data[:n, :self.width]
+        lim = bound if self.unbounded is None else np.where(self.unbounded, np.inf, bound)
         with np.errstate(invalid="ignore"):
-            bad = ~(np.abs(d) < bound)
+            bad = ~(np.abs(d) < lim)
         rows = np.flatnonzero(bad.any(1))
         if not rows.size:
             return None
@@ -297,13 +299,17 @@ class Master:
         if recorder is not None:
             slots = [self.slot[tuple(n.split(".", 1))] for n in recorder.names]
             rec_get = itemgetter(*slots) if len(slots) > 1 else (lambda v, s=slots[0]: (v[s],))
-        check_slots = list(range(self.n_outputs))
+        lim = {i: (diverge_bound if self._port_of_slot(i).bounded else math.inf) for i in range(self.n_outputs)}
+        check_slots = list(lim.items())
         wall0 = _time.perf_counter()
         k = 0
         t = t0
         started: list[Block] = []
         if recorder is not None:
             recorder.bound = diverge_bound
+            free = [not self._port_of_slot(s).bounded for s in slots]
+            if any(free):
+                recorder.unbounded = np.repeat(free, recorder.sizes)
         errstate = np.errstate(over="ignore", invalid="ignore", divide="ignore")  # divergence is a result
         errstate.__enter__()
         try:
@@ -427,7 +433,7 @@ class Master:
         """'robot.q is not finite' for the first output beyond the bound now, else ''."""
         for (b, p), i in self.slot.items():
             m = np.max(np.abs(self.vals[i]))
-            if not m < bound:
+            if not m < (bound if self._port_of_slot(i).bounded else math.inf):
                 return f"{b}.{p} {_beyond_text(m, bound)}"
         return ""
 
@@ -437,11 +443,15 @@ class Master:
         hit = recorder.first_beyond(bound) if recorder is not None else None
         return f"diverged at t = {hit[0]:.6g} s: {hit[1]} {hit[2]}" if hit else message
 
+    def _port_of_slot(self, i: int) -> Port:
+        b, p = next(key for key, j in self.slot.items() if j == i)
+        return self.by_name[b].out_port(p)
+
     def _check(self, t: float, slots, bound: float) -> None:
         vals = self.vals
-        for s in slots:
+        for s, lim in slots:
             m = np.max(np.abs(vals[s]))
-            if not m < bound:
+            if not m < lim:
                 b, p = next(key for key, i in self.slot.items() if i == s)
                 raise DivergedError(f"diverged at t = {t:.6g} s: {b}.{p} {_beyond_text(m, bound)}",
                                     time=t, block=b, port=p)

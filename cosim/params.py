@@ -1,7 +1,8 @@
 """Typed block parameters from scenario data.
 
 A block's ``Params`` is a frozen dataclass whose fields are annotated with ``float``, ``int``,
-``bool``, ``str``, ``Vector`` (a 1-D float array) or ``Matrix`` (a 2-D float array), optionally
+``bool``, ``str``, ``Vector`` (a 1-D float array), ``Matrix`` (a 2-D float array) or ``Gain``
+(a scalar, a diagonal or a matrix, kept as given: its owner knows the size), optionally
 ``| None``. :func:`parse` turns a TOML table into an instance and reports the first problem with the
 field path, e.g. ``components.controller.params.Lambda: expected a number or a list of numbers``.
 """
@@ -20,6 +21,9 @@ from .errors import ScenarioError
 
 Vector = NewType("Vector", np.ndarray)  # 1-D float array; a scalar in the file is broadcast where a size is known
 Matrix = NewType("Matrix", np.ndarray)  # 2-D float array; a list is taken as its diagonal
+Gain = NewType("Gain", np.ndarray)      # a scalar (0-D, broadcast), a list (1-D, the diagonal) or rows (2-D);
+                                        # the block that owns it checks its size (controllers/base.py)
+ParamGain = NewType("ParamGain", np.ndarray)  # a Gain with one row per model parameter (Gamma_inv, F0)
 
 
 def _is_number(v: Any) -> bool:
@@ -33,7 +37,9 @@ def _describe(tp: Any) -> str:
     if get_origin(tp) is typing.Literal:
         return "one of " + ", ".join(repr(c) for c in get_args(tp))
     return {float: "a number", int: "an integer", bool: "true or false", str: "a string",
-            Vector: "a list of numbers", Matrix: "a matrix (rows) or its diagonal"}.get(
+            Vector: "a list of numbers", Matrix: "a matrix (rows) or its diagonal",
+            Gain: "a gain: number, diagonal or matrix",
+            ParamGain: "a gain: number, diagonal or matrix"}.get(
         tp, getattr(tp, "__name__", str(tp)))
 
 
@@ -73,6 +79,19 @@ def convert(value: Any, tp: Any, where: str, file: str | None) -> Any:
         if not isinstance(value, list) or not value or not all(_is_number(v) for v in value):
             raise ScenarioError(f"expected a list of numbers, got {value!r}", file=file, field=where)
         arr = np.array(value, dtype=float)
+        if not np.all(np.isfinite(arr)):
+            raise ScenarioError("expected finite numbers", file=file, field=where)
+        return arr
+    if tp is Gain or tp is ParamGain:
+        if _is_number(value):
+            arr = np.array(float(value))
+        elif isinstance(value, list) and value and all(_is_number(v) for v in value):
+            arr = np.array(value, dtype=float)
+        elif (isinstance(value, list) and value and all(isinstance(r, list) and r for r in value)
+                and all(_is_number(v) for r in value for v in r) and len({len(r) for r in value}) == 1):
+            arr = np.array(value, dtype=float)
+        else:
+            raise ScenarioError(f"expected {_describe(Gain)}, got {value!r:.80}", file=file, field=where)
         if not np.all(np.isfinite(arr)):
             raise ScenarioError("expected finite numbers", file=file, field=where)
         return arr
@@ -117,7 +136,9 @@ def describe(params_cls: type) -> list[tuple[str, str, Any]]:
     for f in dataclasses.fields(params_cls):
         default = f.default if f.default is not dataclasses.MISSING else (
             f.default_factory() if f.default_factory is not dataclasses.MISSING else "(required)")  # type: ignore[misc]
-        if isinstance(default, np.ndarray):
+        if isinstance(default, np.ndarray) and default.ndim == 0:
+            default = float(default)
+        elif isinstance(default, np.ndarray):
             d = np.diag(default) if default.ndim == 2 else None
             default = (f"diagonal {d.tolist()}" if d is not None and np.array_equal(default, np.diag(d))
                        else default.tolist())

@@ -41,18 +41,18 @@ def test_slotine_li_lyapunov_function_does_not_increase():
 
 
 def test_slotine_li_with_known_parameters_and_zero_error_is_the_feedforward():
-    c = SlotineLi("c")
+    c = SlotineLi("c", SlotineLi.Params(Gamma_inv=np.array([0.03, 0.05, 0.1, 0.3])))
     rng = np.random.default_rng(1)
     for _ in range(20):
         q, dq_d, ddq_d = rng.normal(size=(3, 2))
         u = (q, dq_d, q, dq_d, ddq_d)          # e = 0, e' = 0  -> v = dq_d, a = ddq_d, r = 0
-        tau, theta = c.output(0.0, ARM.theta, u)
+        tau, theta, V = c.output(0.0, ARM.theta, u)
         np.testing.assert_allclose(tau, ARM.inertia(q) @ ddq_d + ARM.coriolis(q, dq_d) @ dq_d, atol=1e-12)
         np.testing.assert_allclose(c.update(0.0, ARM.theta, u, 1e-3), ARM.theta)  # r = 0: no adaptation
 
 
 def test_slotine_li_update_law_is_eq_97():
-    c = SlotineLi("c")
+    c = SlotineLi("c", SlotineLi.Params(Gamma_inv=np.array([0.03, 0.05, 0.1, 0.3])))
     rng = np.random.default_rng(2)
     q, dq, q_d, dq_d, ddq_d = rng.normal(size=(5, 2))
     x = rng.normal(size=4)
@@ -83,18 +83,18 @@ def test_computed_torque_gives_the_linear_error_equation():
 
 
 def test_computed_torque_block_is_inverse_dynamics():
-    c = ComputedTorque("c", ComputedTorque.Params(K_p=np.diag([4.0, 9.0]), K_v=np.diag([1.0, 2.0])))
+    c = ComputedTorque("c", ComputedTorque.Params(K_p=np.array([4.0, 9.0]), K_v=np.diag([1.0, 2.0])))
     rng = np.random.default_rng(3)
     q, dq, q_d, dq_d, ddq_d = rng.normal(size=(5, 2))
     a = ddq_d - np.array([1.0, 2.0]) * (dq - dq_d) - np.array([4.0, 9.0]) * (q - q_d)
-    (tau,) = c.output(0.0, np.zeros(0), (q, dq, q_d, dq_d, ddq_d))
+    tau, _ = c.output(0.0, np.zeros(0), (q, dq, q_d, dq_d, ddq_d))
     np.testing.assert_allclose(tau, ARM.inertia(q) @ a + ARM.coriolis(q, dq) @ dq, atol=1e-12)
 
 
 def test_adaptation_beats_fixed_estimates():
     """REFERENCE.md §1: with theta_hat fixed at 0 the error on [2, 3] s is about 5.6 deg (q1)."""
     fixed = cosim.run(SCEN / "slotine_li_2link.toml", t_end=3.0, log=False,
-                      overrides={"controller.params.Gamma_inv": [1e-12, 1e-12, 1e-12, 1e-12]})
+                      overrides={"controller.params.Gamma_inv": 0.0})
     adaptive = cosim.run(SCEN / "slotine_li_2link.toml", t_end=3.0, log=False)
     sel = (fixed.time >= 2.0) & (fixed.time <= 3.0)
     e_fixed = np.degrees(np.abs(fixed["robot.q"] - fixed["reference.q_d"])[sel].max(0))

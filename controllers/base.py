@@ -1,0 +1,385 @@
+"""What every control law shares, so that a law's file holds only the law.
+
+A law is a :class:`TrackingController` (known parameters) or an :class:`AdaptiveController`
+(estimates theta_hat) with one method. The base owns the rest:
+
+- **Named inputs** ``q``, ``dq``, ``q_d``, ``dq_d``, ``ddq_d`` (and ``ddq``, the measured joint
+  acceleration, only for a law whose ``measures`` names it). The law sees them as the fields of
+  ``s`` (:class:`Signals`), with ``s.e = q - q_d`` and ``s.de = q' - q_d'`` (tutorial eq. 38).
+- **The robot model** ``model = "..."`` (:func:`cosim.robots.catalog.dynamics_model`): the
+  paper's a1..a4 for ``slotine_li_2link``, base parameters for any other arm. ``self.model``
+  gives D, C, g and the regressor Y(q, q', v, a) theta = D a + C v + g (eq. 96) at any theta.
+- **Gains**: every ``Params`` field annotated :data:`Gain` (joint-sized) or :data:`ParamGain`
+  (one row per model parameter) may be a scalar (broadcast), a list (the diagonal) or a matrix;
+  it is checked against the model's size and for positive definiteness (``PSD`` fields: semi-)
+  and set on the block as an n x n array of the same name (``self.K_p``).
+- **Adaptation** (:class:`AdaptiveController`): theta_hat is state, together with any extra
+  states the law declares (filters, integrators, a least-squares gain), each by name. The law
+  returns its *driving term* rho, and the base integrates theta_hat' = Gamma^-1 rho with the robust
+  modifications of section 5.3 (sigma, switching sigma, dead zone, box projection; off by default)
+  and the update variants of section 5.2 (proportional + integral, a discrete update every m
+  steps).
+- **Outputs** ``tau``, and for adaptive laws ``theta_hat`` and ``V`` (the law's Lyapunov
+  function evaluated with the model's true parameters, so that a run shows whether it decreases).
+
+Sampling. The controller is a sampled one, as on a real robot: it reads its inputs at t_k, its
+outputs are held over [t_k, t_k+1) by the master, and its states advance by one forward-Euler step
+with the rates of t_k (the discrete-time update of Hsu et al. 1987 that section 5.2 names; for
+eq. 97 with held inputs it is exact). The continuous-time theorems hold up to O(h): V may rise by
+O(h^2) per step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import fields as dc_fields
+from typing import Any, ClassVar, Literal, NamedTuple, get_type_hints
+
+import numpy as np
+
+from cosim.block import Port, PythonBlock, params_dataclass
+from cosim.params import Gain, ParamGain, Vector
+from cosim.robots.catalog import dynamics_model
+
+
+class Signals:
+    """The measurements and references of one instant, by their names in the tutorial."""
+
+    __slots__ = ("t", "q", "dq", "ddq", "q_d", "dq_d", "ddq_d", "e", "de")
+
+
+class Law(NamedTuple):
+    """What an adaptive law computes at one instant.
+
+    tau : the joint torques.
+    rho : the driving term of the update, theta_hat' = Gamma^-1 rho (eq. 97: rho = -Y^T r).
+    err : the error signal a dead zone looks at (the law's r); default: no dead zone possible.
+    V   : the error part of the law's Lyapunov function, at the true parameters (the base adds
+          the parameter part V_theta).
+    dx  : the derivatives of the law's extra states, by name.
+    """
+
+    tau: np.ndarray
+    rho: np.ndarray
+    err: np.ndarray | None = None
+    V: float = 0.0
+    dx: dict[str, np.ndarray] | None = None
+
+
+def resolve_gain(name: str, value: np.ndarray, n: int, what: str, *, psd: bool = False) -> np.ndarray:
+    """A scalar, a diagonal or a matrix as an n x n matrix, symmetric positive (semi-)definite.
+
+    ``what`` says where n comes from, for the message ("the model puma560 has 6 joints")."""
+    v = np.asarray(value, dtype=float)
+    if v.ndim == 0:
+        M = float(v) * np.eye(n)
+    elif v.ndim == 1:
+        if v.size != n:
+            raise ValueError(f"{name} has {v.size} entries but {what}")
+        M = np.diag(v)
+    else:
+        if v.shape != (n, n):
+            raise ValueError(f"{name} is {v.shape[0]} x {v.shape[1]} but {what}")
+        if not np.allclose(v, v.T, rtol=1e-12, atol=1e-12):
+            raise ValueError(f"{name} must be symmetric")
+        M = v.copy()
+    lo = np.linalg.eigvalsh(M).min()
+    if lo < 0 or (lo == 0 and not psd):
+        raise ValueError(f"{name} must be positive {'semi-' if psd else ''}definite "
+                         f"(smallest eigenvalue {lo:g})")
+    return M
+
+
+class TrackingController(PythonBlock):
+    """Base of every control law: named inputs, the robot model, checked gains; output ``tau``.
+
+    A known-parameter law implements ``torque(self, t, s) -> tau``.
+    """
+
+    measures: ClassVar[tuple[str, ...]] = ("q", "dq")   # what the law needs from the plant
+    PSD: ClassVar[tuple[str, ...]] = ()                  # gains that may be semi-definite (0)
+    units: ClassVar[dict[str, str]] = {}                 # parameter units, for `cosim blocks`
+
+    @params_dataclass
+    class Params:
+        model: str = "slotine_li_2link"
+
+    def __init_subclass__(cls, **kw: Any) -> None:
+        # A law writes `class Params(Base.Params): K_p: Gain = 100.0`; make it the frozen dataclass.
+        super().__init_subclass__(**kw)
+        P = cls.__dict__.get("Params")
+        if P is not None and "__dataclass_fields__" not in P.__dict__:
+            cls.Params = params_dataclass(P)
+
+    def __init__(self, name: str, params: Any = None, *, rate: int = 1) -> None:
+        super().__init__(name, params, rate=rate)
+        self.model = dynamics_model(self.params.model)
+        self.n = n = self.model.n
+        self.p = p = len(self.model.theta)
+        hints = get_type_hints(type(self.params))
+        joints = f"the model {self.params.model} has {n} joints"
+        params_ = f"the model {self.params.model} has {p} parameters ({', '.join(self.model.param_names)})"
+        for f in dc_fields(self.params):
+            value = getattr(self.params, f.name)
+            if value is None:
+                continue
+            tp = hints[f.name]
+            if tp is Gain or tp == Gain | None:
+                setattr(self, f.name, resolve_gain(f.name, value, n, joints, psd=f.name in self.PSD))
+            elif tp is ParamGain or tp == ParamGain | None:
+                setattr(self, f.name, resolve_gain(f.name, value, p, params_, psd=f.name in self.PSD))
+        self._ddq = "ddq" in self.measures
+        q = (Port("q", n, "rad", "measured joint angles"), Port("dq", n, "rad/s", "measured joint velocities"))
+        ddq = ((Port("ddq", n, "rad/s2", "measured joint accelerations (this law needs them)"),)
+               if self._ddq else ())
+        self.inputs = q + ddq + (Port("q_d", n, "rad", "desired joint angles"),
+                                 Port("dq_d", n, "rad/s", "desired joint velocities"),
+                                 Port("ddq_d", n, "rad/s2", "desired joint accelerations"))
+        self.outputs = (Port("tau", n, "N.m", "joint torques"),)
+        self.s = Signals()
+        self.setup()
+
+    # -- for laws ---------------------------------------------------------------------------------
+    def setup(self) -> None:
+        """Precompute what the law needs once (called at the end of __init__)."""
+
+    def vector(self, name: str, value: np.ndarray | None, default: np.ndarray) -> np.ndarray:
+        """A parameter vector of the model's size (``default`` when not given), checked."""
+        if value is None:
+            return np.array(default, dtype=float)
+        if value.shape != (self.p,):
+            raise ValueError(f"{name} has {value.size} entries but the model {self.params.model} has "
+                             f"{self.p} parameters ({', '.join(self.model.param_names)})")
+        return value.copy()
+
+    def torque(self, t: float, s: Signals) -> np.ndarray:
+        raise NotImplementedError(f"{type(self).__name__}.torque")
+
+    # -- the block --------------------------------------------------------------------------------
+    def signals(self, t: float, u: tuple) -> Signals:
+        s = self.s
+        if self._ddq:
+            s.q, s.dq, s.ddq, s.q_d, s.dq_d, s.ddq_d = u
+        else:
+            s.q, s.dq, s.q_d, s.dq_d, s.ddq_d = u
+        s.t = t
+        s.e = s.q - s.q_d
+        s.de = s.dq - s.dq_d
+        return s
+
+    def output(self, t, x, u):
+        return (self.torque(t, self.signals(t, u)),)
+
+    @property
+    def robot(self):  # the name the runner and the log look for (3D view, parameter names)
+        return self.model
+
+
+class States:
+    """The extra states of a law as named views into the block's flat state vector."""
+
+    def __init__(self, layout: dict[str, tuple[slice, tuple[int, ...]]]) -> None:
+        self._layout = layout
+
+    def bind(self, x: np.ndarray) -> "States":
+        for k, (sl, shape) in self._layout.items():
+            setattr(self, k, x[sl].reshape(shape))
+        return self
+
+
+class AdaptiveController(TrackingController):
+    """Base of the adaptive laws: theta_hat (and extra states) as state; outputs tau, theta_hat, V.
+
+    A law implements ``law(self, t, s, theta_hat) -> Law`` and, when it has extra states,
+    ``initial_states(self, s) -> {name: array}`` (from the first measurements); they are read in
+    the law as ``self.state.<name>`` and their derivatives returned in ``Law.dx``.
+
+    The update, with rho from the law (item numbers of tutorial section 5.3 / 5.2):
+
+        rho_m  = max(0, 1 - dead_zone / |err|) rho                       dead zone
+                 - sigma (theta_hat - theta_c)                           fixed sigma
+                 - sigma_s(|theta_hat|) theta_hat                        switching sigma (M0, sigma0)
+        theta_hat' = Proj(Gamma^-1 rho_m)                                box [theta_min, theta_max]
+
+    ``update = "proportional_integral"``: theta_hat = theta_I + Gamma_P rho with theta_I' as above
+    (Landau & Horowitz). ``update_period = m``: theta_hat changes every m-th step only, by
+    m h Gamma^-1 rho (the discrete-time update of Hsu et al.).
+    """
+
+    PSD: ClassVar[tuple[str, ...]] = ("Gamma_inv", "Gamma_P")
+    V_theta_scale: float = 0.5     # V = V_err + V_theta_scale theta_tilde^T Gamma theta_tilde
+
+    class Params(TrackingController.Params):
+        Gamma_inv: ParamGain = 0.1
+        theta_hat0: Vector | None = None
+        update: Literal["integral", "proportional_integral"] = "integral"
+        Gamma_P: ParamGain = 0.0
+        update_period: int = 1
+        sigma: float = 0.0
+        theta_c: Vector | None = None
+        sigma0: float = 0.0
+        M0: float | None = None
+        dead_zone: float = 0.0
+        theta_min: Vector | None = None
+        theta_max: Vector | None = None
+
+    def theta_hat_initial(self) -> np.ndarray:
+        """theta_hat(0): ``theta_hat0``, or zeros (a law may override, e.g. with its prior theta0)."""
+        return self.vector("theta_hat0", getattr(self.params, "theta_hat0", None), np.zeros(self.p))
+
+    def __init__(self, name: str, params: Any = None, *, rate: int = 1) -> None:
+        super().__init__(name, params, rate=rate)
+        P, n, p = self.params, self.n, self.p
+        self.outputs = (Port("tau", n, "N.m", "joint torques"),
+                        Port("theta_hat", p, "", "parameter estimates " + ", ".join(self.model.param_names)),
+                        Port("V", 1, "", "Lyapunov function at the true parameters", bounded=False))
+        self.theta = np.asarray(self.model.theta, dtype=float)
+        # Gamma_inv = 0 switches adaptation off; V then weighs only the adapted directions (the
+        # others are constant), so that its decrease still shows.
+        self.Gamma = np.linalg.pinv(self.Gamma_inv)
+        self._diag_G = np.array_equal(self.Gamma_inv, np.diag(np.diag(self.Gamma_inv)))
+        if P.update_period < 1:
+            raise ValueError(f"update_period must be a positive integer (steps), got {P.update_period}")
+        for k in ("sigma", "sigma0", "dead_zone"):
+            if getattr(P, k) < 0:
+                raise ValueError(f"{k} must be >= 0, got {getattr(P, k)}")
+        if P.sigma0 > 0 and (P.M0 is None or P.M0 <= 0):
+            raise ValueError("M0 must be given (> 0, at least |theta|) with sigma0 > 0")
+        self.theta_c = self.vector("theta_c", P.theta_c, np.zeros(p))
+        self.theta_min = self.vector("theta_min", P.theta_min, np.full(p, -np.inf))
+        self.theta_max = self.vector("theta_max", P.theta_max, np.full(p, np.inf))
+        self._box = P.theta_min is not None or P.theta_max is not None
+        if np.any(self.theta_min > self.theta_max):
+            i = int(np.flatnonzero(self.theta_min > self.theta_max)[0])
+            raise ValueError(f"theta_min must not exceed theta_max: {self.model.param_names[i]} has "
+                             f"[{self.theta_min[i]:g}, {self.theta_max[i]:g}]")
+        if self._box and not self._diag_G:
+            raise ValueError("theta_min/theta_max (box projection) need a diagonal Gamma_inv")
+        th0 = self.theta_hat_initial()
+        if self._box and (np.any(th0 < self.theta_min) or np.any(th0 > self.theta_max)):
+            raise ValueError("theta_hat0 lies outside [theta_min, theta_max]")
+        self._theta_hat0 = th0
+        self._robust = P.sigma > 0 or P.sigma0 > 0 or P.dead_zone > 0
+        self._pi = P.update == "proportional_integral"
+        self._law_cache: tuple[float, Law, np.ndarray] | None = None
+        self._k = 0
+        self._layout: dict = {}
+        self.state = States({})
+
+    # -- for laws ---------------------------------------------------------------------------------
+    def initial_states(self, s: Signals) -> dict[str, np.ndarray]:
+        """The law's extra states at t0, from the first measurements (none by default)."""
+        return {}
+
+    def law(self, t: float, s: Signals, theta_hat: np.ndarray) -> Law:
+        raise NotImplementedError(f"{type(self).__name__}.law")
+
+    def constraint(self, theta: np.ndarray) -> tuple[float, np.ndarray] | None:
+        """A convex set {g <= 0} the estimate must stay in, as (g(theta), grad g), for the
+        projection of Krstic, Kanellakopoulos & Kokotovic (1995, App. E); None: no such set."""
+        return None
+
+    projection_delta: float = 0.01  # the boundary layer of that projection
+
+    def V_theta(self, theta_hat: np.ndarray) -> float:
+        tt = theta_hat - self.theta
+        return self.V_theta_scale * float(tt.dot(self.Gamma.dot(tt)))
+
+    # -- state ------------------------------------------------------------------------------------
+    def initial_state(self):
+        # Sized from zero measurements here; refilled from the first real ones at the first io.
+        zero = tuple(np.zeros(p.size) for p in self.inputs)
+        return self._initial_x(self.signals(0.0, zero))
+
+    def _initial_x(self, s: Signals) -> np.ndarray:
+        extra = {k: np.asarray(v, dtype=float) for k, v in self.initial_states(s).items()}
+        layout, off = {}, self.p
+        for k, v in extra.items():
+            layout[k] = (slice(off, off + v.size), v.shape)
+            off += v.size
+        self._layout = layout
+        self.state = States(layout)
+        return np.concatenate([self._theta_hat0] + [v.ravel() for v in extra.values()])
+
+    def start(self, t0: float) -> None:
+        self._k = 0
+        self._law_cache = None
+        super().start(t0)
+        self._fresh = True
+
+    def io(self, t: float) -> None:
+        if self._fresh:
+            self._fresh = False
+            self.x = self._initial_x(self.signals(t, self._get_u(self._vals)))
+        super().io(t)
+
+    # -- the block --------------------------------------------------------------------------------
+    def _evaluate(self, t: float, x: np.ndarray, u: tuple) -> tuple[Law, np.ndarray]:
+        s = self.signals(t, u)
+        th = x[:self.p]
+        if self._layout:
+            self.state.bind(x)
+        L = self.law(t, s, th)
+        if self._pi:   # theta_hat = theta_I + Gamma_P rho, then the law again at that estimate
+            th = th + self.Gamma_P.dot(L.rho)
+            L = self.law(t, s, th)._replace(rho=L.rho)
+        return L, th
+
+    def output(self, t, x, u):
+        L, th = self._evaluate(t, x, u)
+        self._law_cache = (t, L, th)
+        return (L.tau, th, np.array([L.V + self.V_theta(th)]))
+
+    def update(self, t, x, u, h):
+        c = self._law_cache
+        L = c[1] if c is not None and c[0] == t else self._evaluate(t, x, u)[0]
+        x = x.copy()
+        if L.dx:
+            for k, d in L.dx.items():
+                x[self._layout[k][0]] += h * np.ravel(d)
+        m = self.params.update_period
+        k, self._k = self._k, self._k + 1
+        if m == 1 or k % m == 0:
+            thI = x[:self.p]
+            thI += (h * m) * self.rate_of(thI, L)
+            if self._box:
+                np.clip(thI, self.theta_min, self.theta_max, out=thI)
+        return x
+
+    def rate_of(self, theta_hat: np.ndarray, L: Law) -> np.ndarray:
+        """theta_hat' from the law's driving term, with the robust modifications and projection."""
+        P = self.params
+        rho = L.rho
+        if self._robust:
+            if P.dead_zone > 0 and L.err is not None:
+                ne = math.sqrt(float(L.err.dot(L.err)))
+                rho = rho * max(0.0, 1.0 - P.dead_zone / ne) if ne > 0 else 0.0 * rho
+            if P.sigma > 0:
+                rho = rho - P.sigma * (theta_hat - self.theta_c)
+            if P.sigma0 > 0:
+                nth = math.sqrt(float(theta_hat.dot(theta_hat)))
+                s_ = P.sigma0 * min(1.0, max(0.0, nth / P.M0 - 1.0))
+                if s_ > 0:
+                    rho = rho - s_ * theta_hat
+        rate = self.Gamma_inv.dot(rho)
+        if self._box:   # diagonal Gamma: stop a component at its bound when it points outwards
+            out = ((theta_hat >= self.theta_max) & (rate > 0)) | ((theta_hat <= self.theta_min) & (rate < 0))
+            if out.any():
+                rate = np.where(out, 0.0, rate)
+        con = self.constraint(theta_hat)
+        if con is not None:
+            g, dg = con
+            if g > 0:
+                gr = float(dg.dot(rate))
+                if gr > 0:
+                    Gdg = self.Gamma_inv.dot(dg)
+                    c = min(1.0, g / self.projection_delta)
+                    rate = rate - c * Gdg * (gr / float(dg.dot(Gdg)))
+        return rate
+
+
+def lyapunov_P(K_p: np.ndarray, K_v: np.ndarray, lambda_P: np.ndarray) -> np.ndarray:
+    """P of eq. 50 for the outer loop x = (e, e'), A = [[0, I], [-K_p, -K_v]], with the Q that
+    makes B^T P x = e' + lambda_P e (0 < lambda_P < K_v, gains diagonal):
+    P = [[K_v lambda_P + K_p, lambda_P], [lambda_P, I]], Q = diag(2 K_p lambda_P, 2 (K_v - lambda_P))."""
+    return np.block([[K_v.dot(lambda_P) + K_p, lambda_P], [lambda_P, np.eye(len(K_p))]])
