@@ -1,7 +1,8 @@
 """Reference trajectory generators: blocks with no inputs and outputs q_d, dq_d, ddq_d.
 
-``cosine``   q_d(t) = offset + amplitude (1 - cos(2 pi f t)) : Example 9.2 of Slotine & Li
-             (REFERENCE.md §1) with amplitude = [pi/6, pi/4], f = 1 Hz.
+``cosine``   q_d(t) = offset + amplitude (1 - cos(2 pi f t)), f one frequency or one per joint:
+             Example 9.2 of Slotine & Li (Applied Nonlinear Control, 1991) with amplitude =
+             [pi/6, pi/4], f = 1 Hz; two frequencies give a persistently exciting trajectory.
 ``quintic``  a point-to-point move from q_start to q_end in ``duration`` seconds starting at
              ``t_start``: s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 with zero velocity and acceleration
              at both ends; held at the ends outside the move.
@@ -38,41 +39,37 @@ class Trajectory(PythonBlock):
 
 @register("cosine")
 class Cosine(Trajectory):
-    """q_d = offset + amplitude (1 - cos(2 pi frequency t)), per joint."""
+    """q_d = offset + amplitude (1 - cos(2 pi frequency t)), per joint (one frequency, or one per joint)."""
 
     @params_dataclass
     class Params:
         amplitude: Vector = field(default_factory=lambda: np.array([math.pi / 6, math.pi / 4]))
-        frequency: float = 1.0
+        frequency: Vector = field(default_factory=lambda: np.array([1.0]))   # Hz
         offset: Vector | None = None
 
         def __post_init__(self):
             if self.offset is not None and self.offset.shape != self.amplitude.shape:
                 raise ValueError(f"offset has {self.offset.size} entries, amplitude has "
                                  f"{self.amplitude.size}")
-            if self.frequency <= 0:
-                raise ValueError(f"frequency must be > 0, got {self.frequency}")
+            if self.frequency.size not in (1, self.amplitude.size):
+                raise ValueError(f"frequency has {self.frequency.size} entries: give one, or one per "
+                                 f"joint ({self.amplitude.size})")
+            if np.any(self.frequency <= 0):
+                raise ValueError(f"frequency must be > 0, got {self.frequency.tolist()}")
 
     def size(self) -> int:
         return self.params.amplitude.size
 
     def output(self, t, x, u):
-        p = self.params
-        w = 2.0 * math.pi * p.frequency
-        c, s = math.cos(w * t), math.sin(w * t)
-        A = p.amplitude
-        q_d = A * (1.0 - c)
-        if p.offset is not None:
-            q_d = q_d + p.offset
-        return (q_d, A * (w * s), A * (w * w * c))
+        return tuple(y[0] for y in self.output_batch(np.array([t])))
 
     def output_batch(self, t):
         p = self.params
         w = 2.0 * math.pi * p.frequency
-        c, s = np.cos(w * t)[:, None], np.sin(w * t)[:, None]
+        c, s = np.cos(w * t[:, None]), np.sin(w * t[:, None])
         A = p.amplitude
         q_d = A * (1.0 - c) + (p.offset if p.offset is not None else 0.0)
-        return (q_d, A * (w * s), A * (w * w * c))
+        return (q_d, A * w * s, A * w * w * c)
 
 
 @register("quintic")

@@ -1,6 +1,6 @@
 """The Slotine-Li scenario co-simulated against the monolithic closed loop solved by scipy.
 
-The reference is written here from REFERENCE.md §1 and eqs. 91-97, independently of cosim's
+The reference is written in tests/twolink_reference.py and here from eqs. 91-97, independently of cosim's
 model and controller code: one ODE in (q, dq, theta_hat), solved with DOP853 at rtol 1e-11.
 The co-simulation holds tau and samples q over each communication step h, so it differs from
 the continuous loop by O(h): the difference must be small at h = 1 ms and halve with h.
@@ -8,7 +8,6 @@ the continuous loop by O(h): the difference must be small at h = 1 ms and halve 
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -16,27 +15,12 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import cosim
+from twolink_reference import A_TRUE, GAIN_92, Y, forward, trajectory
 
 SCENARIO = Path(__file__).parent.parent / "scenarios" / "slotine_li_2link.toml"
-A = np.array([3.34, 0.97, 0.6 * 2 * math.cos(math.radians(30)), 0.6 * 2 * math.sin(math.radians(30))])
 LAM, KD = 20.0, 100.0
-GAIN = np.array([0.03, 0.05, 0.1, 0.3])
 T_END = 3.0
-
-
-def D_C(a, q, dq):
-    c2, s2 = math.cos(q[1]), math.sin(q[1])
-    D = np.array([[a[0] + 2 * a[2] * c2 + 2 * a[3] * s2, a[1] + a[2] * c2 + a[3] * s2],
-                  [a[1] + a[2] * c2 + a[3] * s2, a[1]]])
-    h = a[2] * s2 - a[3] * c2
-    C = np.array([[-h * dq[1], -h * (dq[0] + dq[1])], [h * dq[0], 0.0]])
-    return D, C
-
-
-def reference(t):
-    amp = np.array([math.pi / 6, math.pi / 4])
-    w = 2 * math.pi
-    return amp * (1 - math.cos(w * t)), amp * w * math.sin(w * t), amp * w * w * math.cos(w * t)
+reference = trajectory("ex92")
 
 
 def closed_loop(t, z):
@@ -45,12 +29,9 @@ def closed_loop(t, z):
     e, de = q - q_d, dq - dq_d
     v, a = dq_d - LAM * e, ddq_d - LAM * de
     r = dq - v
-    # Y theta for any theta: columns by differentiating D a + C v, linear in theta
-    Y = np.column_stack([sum(M @ x for M, x in zip(D_C(np.eye(4)[i], q, dq), (a, v))) for i in range(4)])
-    tau = Y @ th - KD * r
-    D, C = D_C(A, q, dq)
-    ddq = np.linalg.solve(D, tau - C @ dq)
-    return np.concatenate([dq, ddq, -GAIN * (Y.T @ r)])
+    Yr = Y(q, dq, v, a)
+    tau = Yr @ th - KD * r
+    return np.concatenate([dq, forward(A_TRUE, q, dq, tau), -GAIN_92 * (Yr.T @ r)])
 
 
 @pytest.fixture(scope="module")

@@ -62,7 +62,7 @@ def test_cosine_is_example_9_2():
 
 
 @pytest.mark.parametrize("block", [
-    Cosine("r", Cosine.Params(amplitude=np.array([0.3, -0.2, 0.1]), frequency=1.7, offset=np.array([1.0, 0.0, -1.0]))),
+    Cosine("r", Cosine.Params(amplitude=np.array([0.3, -0.2, 0.1]), frequency=np.array([1.7]), offset=np.array([1.0, 0.0, -1.0]))),
     Quintic("r", Quintic.Params(q_start=np.array([0.0, 1.0]), q_end=np.array([1.0, -1.0]), duration=0.7, t_start=0.2)),
 ])
 def test_batched_outputs_equal_the_per_step_outputs(block):
