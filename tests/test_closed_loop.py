@@ -63,7 +63,7 @@ def test_cosimulation_converges_to_the_monolithic_solution(monolithic, robot):
 
 
 def test_example_9_2_tracking_accuracy():
-    """REFERENCE.md §1: error on [2, 3] s below about 0.5 deg (q1) and 0.25 deg (q2)."""
+    """Slotine & Li, Example 9.2: error on [2, 3] s below about 0.5 deg (q1) and 0.25 deg (q2)."""
     res = cosimulated(1e-3, "fmu")
     sel = (res.time >= 2.0) & (res.time <= 3.0)
     e = np.degrees(np.abs(res["robot.q"] - res["reference.q_d"])[sel]).max(0)

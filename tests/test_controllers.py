@@ -92,7 +92,7 @@ def test_computed_torque_block_is_inverse_dynamics():
 
 
 def test_adaptation_beats_fixed_estimates():
-    """REFERENCE.md §1: with theta_hat fixed at 0 the error on [2, 3] s is about 5.6 deg (q1)."""
+    """Slotine & Li, Example 9.2: with theta_hat fixed at 0 the error on [2, 3] s is about 5.6 deg (q1)."""
     fixed = cosim.run(SCEN / "slotine_li_2link.toml", t_end=3.0, log=False,
                       overrides={"controller.params.Gamma_inv": 0.0})
     adaptive = cosim.run(SCEN / "slotine_li_2link.toml", t_end=3.0, log=False)

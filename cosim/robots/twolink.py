@@ -1,4 +1,4 @@
-"""The Slotine & Li two-link arm (Applied Nonlinear Control, Examples 9.1-9.2; REFERENCE.md §1).
+"""The Slotine & Li two-link arm (Applied Nonlinear Control, Examples 9.1-9.2).
 
 Horizontal plane, so g = 0. In the parameters a = (a1, a2, a3, a4) of Property 3:
 

@@ -63,7 +63,7 @@ def test_random_dh_arm_matches_rtb(convention):
 
 
 def test_puma560_reference_values_at_qn():
-    """REFERENCE.md §2: rigid-body inertia diagonal and gravity load at qn; adding G^2 Jm gives the
+    """roboticstoolbox-python's Puma560 test values: rigid-body inertia diagonal and gravity load at qn; adding G^2 Jm gives the
     library's own full inertia diagonal."""
     arm = load("puma560")
     D = arm.inertia(QN)
