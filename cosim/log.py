@@ -133,6 +133,7 @@ class Layout:
     q_d: str | None = None
     tau: str | None = None
     theta_hat: str | None = None
+    V: str | None = None          # a Lyapunov function, drawn beside the torques
     theta_true: Any = None
     theta_names: Sequence[str] | None = None
     arm: Arm | None = None
@@ -601,6 +602,7 @@ def _plan(signals: Sequence[Signal], layout: Layout) -> _Plan:
 
     q, q_d = role(layout.q, "q"), role(layout.q_d, "q_d")
     tau, theta_hat = role(layout.tau, "tau"), role(layout.theta_hat, "theta_hat")
+    role(layout.V, "V")
     arm_q = role(layout.arm.q, "arm.q") if layout.arm is not None else None
     n_joints = layout.n_joints or (q.stop - q.start if q is not None else 0)
 
@@ -676,6 +678,8 @@ def _blueprint(plan: _Plan, signals: Sequence[Signal], layout: Layout, *,
     if layout.tau is not None:
         lower.append(ts(f"Joint torques {layout.tau.split('.', 1)[1]}" + units(layout.tau),
                         path(layout.tau, "**")))
+    if layout.V is not None:
+        lower.append(ts("Lyapunov function V (true parameters)", path(layout.V, "**"), legend=False))
     params: list[Any] = []
     if layout.theta_hat is not None:
         k = plan.slices[layout.theta_hat].stop - plan.slices[layout.theta_hat].start

@@ -65,6 +65,7 @@ def _roles(scn: Scenario, master: Master) -> dict[str, str]:
         ("q_d", lg.q_d, ["reference.q_d"]),
         ("tau", lg.tau, ["controller.tau"]),
         ("theta_hat", lg.theta_hat, ["controller.theta_hat"]),
+        ("V", lg.V, ["controller.V"]),
     ):
         if given is not None:
             if given not in names:
@@ -129,7 +130,7 @@ def open_log(built: Built, rrd: Path | None, *, spawn: bool = False, connect: st
     signals = [Signal(n, p.size, p.unit, p.description) for n, p in built.master.signals()]
     arm = (Arm(q=r["q"], fk=built.arm_fk, frames=built.arm_frames)
            if built.arm_fk is not None and "q" in r else None)
-    layout = Layout(q=r.get("q"), q_d=r.get("q_d"), tau=r.get("tau"), theta_hat=r.get("theta_hat"),
+    layout = Layout(q=r.get("q"), q_d=r.get("q_d"), tau=r.get("tau"), theta_hat=r.get("theta_hat"), V=r.get("V"),
                     theta_true=built.theta_true, theta_names=built.theta_names, arm=arm)
     meta = {"scenario": scn.name, "file": scn.file, "t_end": scn.t_end, "step": scn.step,
             "blocks": {s.name: s.ref for s in scn.components}}

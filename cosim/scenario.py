@@ -56,7 +56,7 @@ TOP_KEYS = {"scenario", "simulation", "components", "controller", "reference", "
 COMPONENT_KEYS = {"fmu", "block", "generator", "params", "rate", "inputs", "ports", "fmi_version", "description",
                   "robot"}
 SIM_KEYS = {"t_end", "step", "t_start", "diverge_bound"}
-LOG_KEYS = {"enabled", "dir", "file", "every", "q", "q_d", "tau", "theta_hat", "theta_true", "arm_model",
+LOG_KEYS = {"enabled", "dir", "file", "every", "q", "q_d", "tau", "theta_hat", "V", "theta_true", "arm_model",
             "chunk_rows"}
 
 
@@ -85,6 +85,7 @@ class LoggingSpec:
     q_d: str | None = None
     tau: str | None = None
     theta_hat: str | None = None
+    V: str | None = None
     theta_true: np.ndarray | None = None
     arm_model: str | None = None
 
@@ -246,7 +247,7 @@ def load(path: str | Path, overrides: dict[str, Any] | None = None, *,
     _unknown(lg, LOG_KEYS, f, "logging")
     log = LoggingSpec()
     for k, tp in (("enabled", bool), ("dir", str), ("file", str), ("every", int), ("chunk_rows", int),
-                  ("q", str), ("q_d", str), ("tau", str), ("theta_hat", str), ("arm_model", str),
+                  ("q", str), ("q_d", str), ("tau", str), ("theta_hat", str), ("V", str), ("arm_model", str),
                   ("theta_true", Vector)):
         if k in lg:
             setattr(log, k, convert(lg[k], tp, f"logging.{k}", f))
