@@ -179,8 +179,12 @@ class Master:
         for c in self.connections:
             sp, dp = self._port(c, "src"), self._port(c, "dst")
             if sp.size != dp.size:
+                hint = ""
+                model = getattr(self.by_name[c.dst], "params", None)
+                if isinstance(getattr(model, "model", None), str):
+                    hint = f" (block '{c.dst}' is sized by its model '{model.model}': set params.model to match)"
                 raise ConnectionError_(f"{c}: size mismatch: {c.src}.{c.src_port} has size {sp.size}, "
-                                       f"{c.dst}.{c.dst_port} expects {dp.size}", file=self.file, field=c.where)
+                                       f"{c.dst}.{c.dst_port} expects {dp.size}{hint}", file=self.file, field=c.where)
             if sp.unit and dp.unit and sp.unit != dp.unit:
                 raise ConnectionError_(f"{c}: unit mismatch: {c.src}.{c.src_port} is in '{sp.unit}', "
                                        f"{c.dst}.{c.dst_port} expects '{dp.unit}'", file=self.file, field=c.where)
@@ -197,8 +201,9 @@ class Master:
             for p in b.inputs:
                 key = (b.name, p.name)
                 if key not in self.source and key not in self.constants:
+                    what = f", {p.description}" if p.description else ""
                     raise ConnectionError_(
-                        f"input {b.name}.{p.name} (size {p.size}) is not connected; connect it "
+                        f"input {b.name}.{p.name} (size {p.size}{what}) is not connected; connect it "
                         f"(\"block.port -> {b.name}.{p.name}\") or give it a value in "
                         f"components.{b.name}.inputs", file=self.file, field="connections")
         for (bn, pn), v in self.constants.items():
