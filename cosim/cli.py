@@ -15,12 +15,62 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 import sys
 from pathlib import Path
 
 from .errors import CosimError, UserError
 
 EXIT_OK, EXIT_RUN, EXIT_INPUT = 0, 1, 2
+
+
+class _ArgError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a usage error as one line (exit 2) and no exit from inside main()."""
+
+    def error(self, message: str):  # type: ignore[override]
+        raise _ArgError(f"{self.prog}: {message} (see {self.prog} --help)")
+
+
+def _number(text: str) -> float:
+    """A float option; NaN and inf pass here and are refused with the field they set."""
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
+_VALUE_OPTIONS = ("--t-end", "--step")
+
+
+def _join_negative(argv: list[str]) -> list[str]:
+    """``--step -1e-3`` as ``--step=-1e-3``: argparse takes '-1e-3' for an option otherwise."""
+    out, i = [], 0
+    while i < len(argv):
+        a = argv[i]
+        if a in _VALUE_OPTIONS and i + 1 < len(argv) and argv[i + 1].startswith("-"):
+            try:
+                float(argv[i + 1])
+            except ValueError:
+                pass
+            else:
+                out.append(f"{a}={argv[i + 1]}")
+                i += 2
+                continue
+        out.append(a)
+        i += 1
+    return out
+
+
+_CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f]")
+
+
+def _clean(msg: str) -> str:
+    """A message safe for a terminal: control characters (from hostile names) escaped."""
+    return _CONTROL.sub(lambda m: f"\\x{ord(m.group()):02x}", msg)
 
 
 def _overrides(items: list[str]) -> dict[str, str]:
@@ -60,6 +110,9 @@ def cmd_run(a) -> int:
 
     def on_start(built, rrd):
         nonlocal bar
+        warn = runner.log_size_warning(built) if rrd is not None else None
+        if warn:
+            print(warn, file=sys.stderr)
         if not quiet:
             from tqdm import tqdm
             scn = built.scenario
@@ -95,6 +148,8 @@ def cmd_check(a) -> int:
         print(f"{a.scenario}: ok")
         print(f"  {len(m.blocks)} blocks, {len(m.connections)} connections, step {scn.step:g} s, "
               f"t_end {scn.t_end:g} s")
+        if scn.logging.enabled and (warn := runner.log_size_warning(built)):
+            print(f"  {warn}")
         print("  order within a step: " + " -> ".join(b.name for b in m.order))
         for b in m.blocks:
             print(f"  {b.name:<12} {b.kind:<7} rate {b.rate}  in: "
@@ -131,7 +186,7 @@ def cmd_blocks(a) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="cosim", description="Adaptive motion control of rigid robots, by co-simulation.",
+    p = _Parser(prog="cosim", description="Adaptive motion control of rigid robots, by co-simulation.",
                                 epilog="Exit codes: 0 done, 2 invalid input, 1 failure while running.")
     sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
 
@@ -139,8 +194,8 @@ def parser() -> argparse.ArgumentParser:
                        description="Run a scenario file; write a Rerun log (.rrd) and print a summary.")
     r.add_argument("scenario", help="scenario file (.toml)")
     r.add_argument("--out", metavar="DIR", help="folder for the .rrd (default: the scenario's logging.dir, 'runs')")
-    r.add_argument("--t-end", type=float, metavar="T", help="end time in s (overrides simulation.t_end)")
-    r.add_argument("--step", type=float, metavar="H", help="communication step in s (overrides simulation.step)")
+    r.add_argument("--t-end", type=_number, metavar="T", help="end time in s (overrides simulation.t_end)")
+    r.add_argument("--step", type=_number, metavar="H", help="communication step in s (overrides simulation.step)")
     r.add_argument("--set", action="append", metavar="PATH=VALUE", default=[],
                    help="override a scenario field, e.g. --set controller.params.Lambda=[10,10] (repeatable)")
     g = r.add_mutually_exclusive_group()
@@ -169,11 +224,15 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    a = parser().parse_args(argv)
+    try:
+        a = parser().parse_args(_join_negative(list(sys.argv[1:] if argv is None else argv)))
+    except _ArgError as exc:
+        print(f"error: {_clean(str(exc))}", file=sys.stderr)
+        return EXIT_INPUT
     try:
         return a.func(a)
     except UserError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {_clean(str(exc))}", file=sys.stderr)
         return EXIT_INPUT
     except KeyboardInterrupt:
         print("\ninterrupted; the log was flushed up to this point", file=sys.stderr)
@@ -182,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.close()
         return EXIT_OK
     except CosimError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {_clean(str(exc))}", file=sys.stderr)
         return EXIT_RUN
 
 

@@ -17,15 +17,13 @@ from __future__ import annotations
 
 import ctypes
 import re
-import shutil
-import tempfile
-import zipfile
 from collections import defaultdict
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from . import fmu_archive
 from .block import Block, Port
 from .errors import FMUError, FMUFileError, ScenarioError
 
@@ -37,20 +35,10 @@ _INT_TYPES = ("Integer", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", 
               "Enumeration")
 
 
-def check_archive(path: Path) -> None:
-    """Refuse a file that is not an FMU, or an archive whose entries point outside its folder."""
-    if not path.exists():
-        raise FMUFileError(f"{path}: no such file")
-    if not zipfile.is_zipfile(path):
-        raise FMUFileError(f"{path}: not an FMU (an FMU is a ZIP archive with a modelDescription.xml)")
-    with zipfile.ZipFile(path) as z:
-        names = z.namelist()
-        for n in names:
-            p = PurePosixPath(n.replace("\\", "/"))
-            if p.is_absolute() or ".." in p.parts or (p.parts and p.parts[0].endswith(":")):
-                raise FMUFileError(f"{path}: archive entry '{n}' points outside the FMU's folder; refused")
-        if "modelDescription.xml" not in names:
-            raise FMUFileError(f"{path}: not an FMU: the archive has no modelDescription.xml")
+def check_archive(path: Path) -> list[str]:
+    """Refuse a path that is not a regular file of bounded size, a file that is not an FMU, or an
+    unsafe archive (see :mod:`cosim.fmu_archive`); returns the archive's entry names."""
+    return fmu_archive.check(path)
 
 
 def _unit(v) -> str:
@@ -88,7 +76,7 @@ class FMUBlock(Block):
         self.path = Path(path)
         self._where = where or f"components.{name}"
         self._file = file
-        check_archive(self.path)
+        names = check_archive(self.path)
         try:
             md = fmpy.read_model_description(str(self.path), validate=False)
         except Exception as exc:  # fmpy raises plain exceptions for broken XML
@@ -100,6 +88,7 @@ class FMUBlock(Block):
         self.fmi_version = int(md.fmiVersion.split(".")[0])
         if self.fmi_version not in (2, 3):
             raise FMUFileError(f"{self.path}: FMI {md.fmiVersion} is not supported (2.0 and 3.0 are)")
+        fmu_archive.check_binary(self.path, names, self.fmi_version, md.coSimulation.modelIdentifier)
         self._vars = {v.name: v for v in md.modelVariables}
         self._build_ports(ports or {})
         self._params = dict(params or {})
@@ -261,8 +250,7 @@ class FMUBlock(Block):
         self._t = t0
         fn = "extract"
         try:
-            self._unzipdir = tempfile.mkdtemp(prefix=f"cosim-{self.name}-")
-            fmpy.extract(str(self.path), self._unzipdir)
+            self._unzipdir = str(fmu_archive.unpack(self.path))  # shared, once per content
             cls = FMU2Slave if self.fmi_version == 2 else FMU3Slave
             fn = "load binary"
             fmu = cls(guid=self.md.guid if self.fmi_version == 2 else self.md.instantiationToken,
@@ -291,7 +279,8 @@ class FMUBlock(Block):
             raise
         except OSError as exc:
             self.close()
-            raise FMUFileError(f"{self.path}: cannot load the FMU's binary for this platform: {exc}",
+            msg = str(exc).replace(self._unzipdir or "\0", f"{self.path.name}!")  # not the cache path
+            raise FMUFileError(f"{self.path}: cannot load the FMU's binary for this platform: {msg}",
                                block=self.name, function=fn) from None
         except Exception as exc:
             self.close()
@@ -450,6 +439,4 @@ class FMUBlock(Block):
                 fmu.freeLibrary()
             except Exception:
                 pass
-        if self._unzipdir:
-            shutil.rmtree(self._unzipdir, ignore_errors=True)
-            self._unzipdir = None
+        self._unzipdir = None  # the unpacked folder is the cache's, shared by runs

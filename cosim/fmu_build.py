@@ -510,7 +510,10 @@ def available_models() -> list[str]:
 def cache_dir() -> Path:
     """Where cached builds go: ``$COSIM_FMU_CACHE`` or ``~/.cache/cosim/fmus``."""
     env = os.environ.get("COSIM_FMU_CACHE")
-    return Path(env).expanduser() if env else Path.home() / ".cache" / "cosim" / "fmus"
+    if env:
+        from .limits import folder
+        return folder(env, "COSIM_FMU_CACHE")  # a folder (or to be one), not /proc/x or a file
+    return Path.home() / ".cache" / "cosim" / "fmus"
 
 
 def _platform_dir(fmi_version: int) -> str:

@@ -163,6 +163,29 @@ class _Plan:
     arm_q: slice | None = None
 
 
+def check_connect(url: str, timeout: float = 3.0) -> None:
+    """Refuse a ``--connect`` URL that is not a Rerun gRPC URL, or where nothing listens (a TCP
+    connect within ``timeout`` s), instead of many seconds of flush time-outs at the end."""
+    from urllib.parse import urlsplit
+
+    import socket
+
+    example = "expected a viewer URL like rerun+http://127.0.0.1:9876/proxy"
+    try:
+        u = urlsplit(url)
+        host, port = u.hostname, u.port
+    except ValueError as exc:
+        raise UserError(f"--connect {url!r}: {example} ({exc})") from None
+    if u.scheme not in ("rerun", "rerun+http", "rerun+https") or not host or u.path != "/proxy":
+        raise UserError(f"--connect {url!r}: {example}")
+    port = port or (443 if u.scheme == "rerun+https" else 9876)
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as exc:
+        raise UserError(f"--connect {url}: no viewer listens at {host}:{port} "
+                        f"({exc.strerror or exc}); start one with 'rerun' or use --spawn") from None
+
+
 def _escape(part: str) -> str:
     """One entity-path part: Rerun's escaping (a backslash before any special character)."""
     return re.sub(r"([^\w\-.])", r"\\\1", part)
@@ -190,7 +213,8 @@ class RunLog:
     path
         ``.rrd`` file to write (parent directories are created); ``None`` for no file.
     spawn
-        Start a viewer (``rerun`` on PATH) and stream to it, in addition to the file.
+        Start a viewer (``rerun`` on PATH, listening on ``viewer_port``) and stream to it, in
+        addition to the file; an already running viewer on that port is used instead.
     connect
         URL of a running viewer (``rerun+http://127.0.0.1:9876/proxy``) to stream to.
     recording_name, application_id
@@ -219,8 +243,9 @@ class RunLog:
                  recording_name: str = "run", application_id: str = "cosim",
                  chunk_rows: int = 2000, metadata: Mapping[str, Any] | None = None,
                  scenario_text: str | None = None, scenario_file: str | None = None,
-                 arm_fps: float = 60.0, footer: bool = True) -> None:
+                 arm_fps: float = 60.0, footer: bool = True, viewer_port: int = 9876) -> None:
         self.signals = list(signals)
+        self.viewer_port = int(viewer_port)
         self.layout = layout or Layout()
         self.path = Path(path) if path is not None else None
         self.recording_name = recording_name
@@ -390,8 +415,9 @@ class RunLog:
         rec.set_log_tick_enabled(False)
         sinks: list[Any] = []
         if spawn:
-            port = 9876
-            rr.spawn(port=port, connect=False)
+            port = self.viewer_port
+            # the recording must be passed: without a global recording rerun ignores the call
+            rr.spawn(port=port, connect=False, recording=rec)
             connect = connect or f"rerun+http://127.0.0.1:{port}/proxy"
         if connect:
             sinks.append(rr.GrpcSink(connect))

@@ -8,6 +8,7 @@ closes every FMU and flushes the Rerun log up to the failure.
 from __future__ import annotations
 
 import datetime as _dt
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -15,10 +16,11 @@ from typing import Any, Callable
 import numpy as np
 
 from .block import Block
-from .errors import ScenarioError
+from . import limits
+from .errors import ScenarioError, UserError
 from .master import Master, Recorder, RunStats
 from .results import MemorySink, MetricsSink, Result
-from .scenario import Scenario, build_block, load
+from .scenario import Scenario, attribute, build_block, load
 
 
 @dataclass
@@ -39,6 +41,13 @@ class Built:
 
 def build(scn: Scenario) -> Built:
     """Instantiate every component and the master; validates ports, connections and loops."""
+    try:
+        return _build(scn)
+    except ScenarioError as exc:
+        raise attribute(exc, scn.sources) from None
+
+
+def _build(scn: Scenario) -> Built:
     blocks: list[Block] = []
     try:
         for spec in scn.components:
@@ -156,17 +165,69 @@ def chunk_rows(scn: Scenario) -> int:
     return int(min(16384, max(4096, rows // 200)))
 
 
+def log_bytes(built: Built) -> float:
+    """A rough size of the run's .rrd (bytes), from the logged columns and rows."""
+    scn = built.scenario
+    width = sum(p.size for _, p in built.master.signals())
+    rows = (scn.t_end - scn.t_start) / scn.step / scn.logging.every
+    return rows * width * limits.LOG_BYTES_PER_VALUE
+
+
+def log_size_warning(built: Built) -> str | None:
+    """A warning line when the log would be larger than :data:`limits.LOG_WARN_BYTES`."""
+    b = log_bytes(built)
+    if b <= limits.LOG_WARN_BYTES:
+        return None
+    scn = built.scenario
+    return (f"warning: this run logs about {b / 1e9:.3g} GB ({(scn.t_end - scn.t_start) / scn.step:.3g} "
+            f"steps); log every N-th step with logging.every = N, or run with --no-log")
+
+
+def output_folder(scn: Scenario, out_dir: str | Path | None) -> Path:
+    """The run's output folder, checked (not created): ``out_dir`` (--out) or logging.dir."""
+    if out_dir is not None:
+        return limits.folder(out_dir, "--out")
+    try:
+        return limits.folder(scn.logging.dir, "logging.dir")
+    except UserError as exc:
+        raise attribute(ScenarioError(str(exc), file=scn.file, field="logging.dir"), scn.sources) from None
+
+
 def default_rrd_path(scn: Scenario, out_dir: str | Path | None) -> Path:
+    """The .rrd of a run: ``logging.file``, which must not exist (a log never overwrites a
+    file), or a fresh ``NAME_STAMP[_i].rrd`` in the output folder."""
     base = Path(out_dir) if out_dir is not None else Path(scn.logging.dir)
     if scn.logging.file:
-        return base / scn.logging.file
+        p = base / scn.logging.file
+        if p.exists() or p.is_symlink():
+            raise attribute(ScenarioError(
+                f"{p} already exists; a run never overwrites a file: remove it or choose another "
+                f"name", file=scn.file, field="logging.file"), scn.sources)
+        return p
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     p = base / f"{scn.name}_{stamp}.rrd"
     i = 1
-    while p.exists():
+    while p.exists() or p.is_symlink():
         p = base / f"{scn.name}_{stamp}_{i}.rrd"
         i += 1
     return p
+
+
+def _create_rrd(scn: Scenario, out: Path, rrd: Path) -> Path:
+    """Create the output folder and the .rrd exclusively (O_EXCL: never an existing file, even
+    one created since the check); a fresh name again if a concurrent run took this one."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out {out}: cannot create the output folder: {exc.strerror}") from None
+    while True:
+        try:
+            os.close(os.open(rrd, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o644))
+            return rrd
+        except FileExistsError:
+            rrd = default_rrd_path(scn, out)  # raises for an explicit logging.file
+        except OSError as exc:
+            raise UserError(f"--out {out}: cannot create {rrd.name}: {exc.strerror}") from None
 
 
 def run(path: str | Path, t_end: float | None = None, step: float | None = None,
@@ -181,6 +242,13 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
     ``keep=False`` keeps no signals in memory (only metrics), for long runs.
     """
     scn = load(path, overrides, t_end=t_end, step=step)
+    do_log = scn.logging.enabled if log is None else log
+    # every input is checked before anything is built or written
+    out = output_folder(scn, out_dir) if do_log else None
+    rrd: Path | None = default_rrd_path(scn, out) if out is not None else None
+    if connect:
+        from .log import check_connect
+        check_connect(connect)
     built = build(scn)
     master = built.master
     sig = master.signals()
@@ -191,12 +259,11 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
     mem = MemorySink() if keep else None
     sinks = recorder.sinks
     sinks += [metrics] + ([mem] if mem else [])
-    do_log = scn.logging.enabled if log is None else log
-    rrd: Path | None = None
     rlog = None
     try:
         if do_log or spawn or connect:
-            rrd = default_rrd_path(scn, out_dir) if do_log else None
+            if rrd is not None:
+                rrd = _create_rrd(scn, out, rrd)
             rlog = open_log(built, rrd, spawn=spawn, connect=connect)
             sinks.append(rlog)
         if on_start:
@@ -213,6 +280,8 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
         if rlog is not None:
             rlog.close(f"run failed at t = {rlog.t_last:.6g} s: {exc}")
         built.close()
+        if isinstance(exc, UserError) and rrd is not None:
+            rrd.unlink(missing_ok=True)  # invalid input (an FMU that cannot load): nothing written
         raise
     built.close()
     if rlog is not None:

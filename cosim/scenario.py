@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from . import registry
+from . import limits, registry
 from .block import Block
 from .errors import BuildError, RobotModelError, ScenarioError, UserError
 from .master import Connection
@@ -102,6 +102,8 @@ class Scenario:
     components: list[ComponentSpec]
     connections: list[Connection]
     logging: LoggingSpec
+    # field paths set on the command line -> the option, so that their errors name it
+    sources: dict[str, str] = field(default_factory=dict)
 
     @property
     def file(self) -> str:
@@ -134,6 +136,29 @@ def parse_value(text: str) -> Any:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
         return text
+    except RecursionError:
+        raise UserError(f"nested more than {limits.MAX_DEPTH} levels deep") from None
+
+
+def option_sources(overrides: dict[str, Any] | None, t_end: float | None = None,
+                   step: float | None = None) -> dict[str, str]:
+    """Which field paths the command line sets, and by which option (for messages)."""
+    src = {k: "command line (--set)" for k in (overrides or {})}
+    if t_end is not None:
+        src["simulation.t_end"] = "command line (--t-end)"
+    if step is not None:
+        src["simulation.step"] = "command line (--step)"
+    return src
+
+
+def attribute(exc: ScenarioError, sources: dict[str, str]) -> ScenarioError:
+    """The same error, naming the command-line option when its field was set there."""
+    fld = exc.field or ""
+    for path, label in sources.items():
+        if fld == path or fld.startswith((path + ".", path + "[")):
+            new = type(exc)(exc.reason, file=label, field=exc.field)
+            return new
+    return exc
 
 
 def apply_overrides(data: dict, overrides: dict[str, Any] | None, file: str) -> dict:
@@ -143,13 +168,18 @@ def apply_overrides(data: dict, overrides: dict[str, Any] | None, file: str) -> 
         keys = path.split(".")
         if not all(keys):
             raise _err(f"bad override path {path!r}", file, path)
+        if len(keys) > limits.MAX_DEPTH:
+            raise _err(f"nested more than {limits.MAX_DEPTH} levels deep", file, path)
         d = data
         for k in keys[:-1]:
             nxt = d.setdefault(k, {})
             if not isinstance(nxt, dict):
                 raise _err(f"cannot set {path!r}: '{k}' is not a table", file, path)
             d = nxt
-        d[keys[-1]] = parse_value(value) if isinstance(value, str) else value
+        try:
+            d[keys[-1]] = parse_value(value) if isinstance(value, str) else value
+        except UserError as exc:
+            raise _err(str(exc), file, path) from None
         if keys[-1] in _KIND_KEYS:  # swapping what a component is: the new kind replaces the old
             for other in _KIND_KEYS - {keys[-1]}:
                 d.pop(other, None)
@@ -161,37 +191,68 @@ def apply_overrides(data: dict, overrides: dict[str, Any] | None, file: str) -> 
 
 def read(path: str | Path) -> tuple[dict, str]:
     p = Path(path)
-    if not p.exists():
+    if not p.exists() and not p.is_symlink():
         raise ScenarioError("no such file", file=str(p))
     if p.is_dir():
         raise ScenarioError("is a folder, expected a scenario .toml file", file=str(p))
     try:
-        text = p.read_text(encoding="utf-8")
+        with limits.open_regular(p, "a scenario file", limits.MAX_SCENARIO_BYTES) as fh:
+            text = fh.read(limits.MAX_SCENARIO_BYTES + 1).decode("utf-8")
+    except UserError as exc:
+        raise ScenarioError(str(exc)) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"cannot read: {exc}", file=str(p)) from None
     try:
-        return tomllib.loads(text), text
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"not valid TOML: {exc}", file=str(p)) from None
+    except RecursionError:
+        raise ScenarioError(f"a value is nested more than {limits.MAX_DEPTH} levels deep",
+                            file=str(p)) from None
+    return data, text
 
 
 def load(path: str | Path, overrides: dict[str, Any] | None = None, *,
          t_end: float | None = None, step: float | None = None) -> Scenario:
-    """Read and validate a scenario file (structure only; blocks are built by :func:`build`)."""
-    path = Path(path)
+    """Read and validate a scenario file (structure only; blocks are built by :func:`build`).
+
+    An error in a field set by ``overrides``, ``t_end`` or ``step`` names the command-line option.
+    """
+    sources = option_sources(overrides, t_end, step)
+    try:
+        scn = _load(Path(path), overrides, t_end, step, sources)
+    except ScenarioError as exc:
+        raise attribute(exc, sources) from None
+    scn.sources = sources
+    return scn
+
+
+def _load(path: Path, overrides: dict[str, Any] | None, t_end: float | None, step: float | None,
+          sources: dict[str, str]) -> Scenario:
     raw, text = read(path)
     f = str(path)
+    def fail(msg: str, where: str):
+        raise _err(msg, f, where)
+
+    limits.check_values(raw, "", fail)
     ov = dict(overrides or {})
     if t_end is not None:
         ov["simulation.t_end"] = t_end
     if step is not None:
         ov["simulation.step"] = step
     data = apply_overrides(raw, ov, f)
+    for k in ov:  # values given on the command line: checked as the file's are
+        keys, v = k.split("."), data
+        for key in keys:
+            v = v[key]
+        limits.check_values(v, k, fail)
     _unknown(data, TOP_KEYS, f, "")
 
     meta = _table(data.get("scenario", {}), f, "scenario")
     _unknown(meta, {"name", "description"}, f, "scenario")
-    name = convert(meta.get("name", path.stem), str, "scenario.name", f)
+    name = convert(meta.get("name", limits.safe_stem(path.stem)), str, "scenario.name", f)
+    if (why := limits.file_name_problem(name)) is not None:
+        raise _err(f"{why} (the name of the .rrd file and of the recording)", f, "scenario.name")
     description = convert(meta.get("description", ""), str, "scenario.description", f)
 
     if "simulation" not in data:
@@ -207,11 +268,21 @@ def load(path: str | Path, overrides: dict[str, Any] | None = None, *,
     bound = convert(sim.get("diverge_bound", 1e6), float, "simulation.diverge_bound", f)
     if step_v <= 0:
         raise _err(f"step must be > 0, got {step_v}", f, "simulation.step")
+    if step_v < limits.MIN_STEP:
+        raise _err(f"step {step_v:g} s is below the limit of {limits.MIN_STEP:g} s", f, "simulation.step")
     if t_end_v < 0:
         raise _err(f"end time must be >= 0, got {t_end_v}", f, "simulation.t_end")
-    if t_end_v < t_start:
-        raise _err(f"end time {t_end_v} is before the start time {t_start}", f, "simulation.t_end")
+    for k, v in (("t_start", t_start), ("t_end", t_end_v)):
+        if abs(v) > limits.MAX_TIME:
+            raise _err(f"{k} = {v:g} s is beyond the limit of {limits.MAX_TIME:g} s", f, f"simulation.{k}")
+    if t_end_v <= t_start:
+        raise _err(f"end time {t_end_v:g} must be after the start time {t_start:g} (at least one step)",
+                   f, "simulation.t_end")
     n = (t_end_v - t_start) / step_v
+    if n > limits.MAX_STEPS:
+        raise _err(f"(t_end - t_start) / step = {n:.3g} steps, more than the limit of "
+                   f"{limits.MAX_STEPS:.0e}: shorten simulation.t_end or lengthen simulation.step",
+                   f, "simulation.t_end")
     if abs(n - round(n)) > 1e-6 * max(1.0, n):
         raise _err(f"t_end - t_start = {t_end_v - t_start} is not a whole number of steps of {step_v}",
                    f, "simulation.t_end")
@@ -230,6 +301,7 @@ def load(path: str | Path, overrides: dict[str, Any] | None = None, *,
         raise _err("no components: add [components.NAME] tables, [controller] and [reference]", f, "components")
     for cname, where, tbl in entries:
         comps.append(_component(cname, where, tbl, path, f))
+    _check_rates(comps, f)
 
     conns_raw = data.get("connections", [])
     if not isinstance(conns_raw, list) or not all(isinstance(c, str) for c in conns_raw):
@@ -252,8 +324,16 @@ def load(path: str | Path, overrides: dict[str, Any] | None = None, *,
             setattr(log, k, convert(lg[k], tp, f"logging.{k}", f))
     if log.every < 1:
         raise _err("every must be >= 1", f, "logging.every")
-    if log.chunk_rows is not None and log.chunk_rows < 1:
-        raise _err("chunk_rows must be >= 1", f, "logging.chunk_rows")
+    if log.chunk_rows is not None and not 1 <= log.chunk_rows <= limits.MAX_CHUNK_ROWS:
+        raise _err(f"chunk_rows must be between 1 and {limits.MAX_CHUNK_ROWS}, got {log.chunk_rows}",
+                   f, "logging.chunk_rows")
+    if (why := limits.relative_folder(log.dir)) is not None:
+        raise _err(why, f, "logging.dir")
+    if log.file is not None:
+        if (why := limits.file_name_problem(log.file)) is not None:
+            raise _err(f"{why}; the file is created in the output folder", f, "logging.file")
+        if not log.file.endswith(".rrd"):
+            raise _err(f"expected a file name ending in .rrd, got {log.file!r}", f, "logging.file")
 
     return Scenario(path=path, name=name, description=description, text=text, t_end=t_end_v,
                     step=step_v, t_start=t_start, diverge_bound=bound, components=comps,
@@ -263,8 +343,8 @@ def load(path: str | Path, overrides: dict[str, Any] | None = None, *,
 def _component(name: str, where: str, tbl: Any, path: Path, f: str) -> ComponentSpec:
     tbl = _table(tbl, f, where)
     _unknown(tbl, COMPONENT_KEYS, f, where)
-    if not name.isidentifier():
-        raise _err("a block name must be a plain identifier (letters, digits, _)", f, where)
+    if (why := limits.block_name_problem(name)) is not None:
+        raise _err(f"block name: {why}", f, where)
     kinds = [k for k in ("fmu", "block", "generator") if k in tbl]
     if len(kinds) != 1:
         raise _err("give exactly one of 'fmu' (an FMU), 'block' (a Python block) or 'generator' "
@@ -286,6 +366,8 @@ def _component(name: str, where: str, tbl: Any, path: Path, f: str) -> Component
     if fmi_version not in (2, 3):
         raise _err(f"fmi_version must be 2 or 3, got {fmi_version!r}", f, f"{where}.fmi_version")
     for pn, vs in ports.items():
+        if (why := limits.block_name_problem(pn)) is not None:
+            raise _err(f"port name: {why}", f, f"{where}.ports")
         if not isinstance(vs, list) or not vs or not all(isinstance(v, str) for v in vs):
             raise _err("expected a list of FMU variable names", f, f"{where}.ports.{pn}")
     for inp, v in inputs.items():
@@ -335,11 +417,26 @@ def _robot(tbl: dict, kind: str, ref: str, where: str, path: Path, f: str) -> st
     robot = convert(tbl["robot"], str, f"{where}.robot", f)
     if Path(robot).suffix.lower() in (".toml", ".urdf") or "/" in robot or "\\" in robot:
         robot = str(path.parent / robot) if not Path(robot).is_absolute() else robot
+        try:
+            limits.regular_file(robot, "a robot description", limits.MAX_DESCRIPTION_BYTES)
+        except UserError as exc:
+            raise _err(str(exc), f, f"{where}.robot") from None
     try:
         fmu_build.robot_description(robot)
     except UserError as exc:
         raise _err(str(exc), f, f"{where}.robot") from None
     return robot
+
+
+def _check_rates(comps: list[ComponentSpec], f: str) -> None:
+    """The schedule repeats every lcm(rates) steps and is built per phase: bound it."""
+    lcm = 1
+    for c in comps:
+        lcm = math.lcm(lcm, c.rate)
+        if lcm > limits.MAX_RATE_LCM:
+            raise _err(f"the least common multiple of the rates so far is {lcm}, more than the "
+                       f"limit of {limits.MAX_RATE_LCM}: choose rates with common factors "
+                       f"(e.g. 10 and 100, not 9973 and 10007)", f, f"{c.where}.rate")
 
 
 def _is_path(ref: str) -> bool:

@@ -41,7 +41,10 @@ class ArmModel(ctypes.Structure):
 
 def cache_dir() -> Path:
     env = os.environ.get("COSIM_FMU_CACHE")
-    return Path(env).expanduser() if env else Path.home() / ".cache" / "cosim" / "native"
+    if env:
+        from ..limits import folder
+        return folder(env, "COSIM_FMU_CACHE")
+    return Path.home() / ".cache" / "cosim" / "native"
 
 
 def build(source_dir: Path = SOURCE_DIR) -> Path:
