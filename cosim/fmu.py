@@ -277,14 +277,14 @@ class FMUBlock(Block):
         except FMUError:
             self.close()
             raise
-        except OSError as exc:
-            self.close()
+        except Exception as exc:
+            if fn != "load binary" and not isinstance(exc, OSError):
+                self.close()
+                raise self._error(exc, fn) from None
             msg = str(exc).replace(self._unzipdir or "\0", f"{self.path.name}!")  # not the cache path
+            self.close()
             raise FMUFileError(f"{self.path}: cannot load the FMU's binary for this platform: {msg}",
                                block=self.name, function=fn) from None
-        except Exception as exc:
-            self.close()
-            raise self._error(exc, fn) from None
         try:
             self._bind_fast_calls()
             self.refresh(t0)  # feedthrough outputs are published at the first io()

@@ -22,6 +22,7 @@ import shutil
 import tempfile
 import time
 import zipfile
+import zlib
 from pathlib import Path, PurePosixPath
 
 from . import limits
@@ -35,7 +36,7 @@ RATIO_FROM = 1 << 20
 STALE_S = 3600                     # temporary unpack folders older than this are from killed runs
 
 _BAD_ZIP = (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError, ValueError, KeyError,
-            NotImplementedError, RuntimeError, IndexError, OverflowError)
+            NotImplementedError, RuntimeError, IndexError, OverflowError, zlib.error)
 
 
 def _mib(n: int) -> str:

@@ -77,7 +77,7 @@ def _show(s: str) -> str:
 
 
 def _kind(mode: int) -> str:
-    for test, what in ((stat.S_ISDIR, "a folder"), (stat.S_ISCHR, "a character device"),
+    for test, what in ((stat.S_ISREG, "a file"), (stat.S_ISDIR, "a folder"), (stat.S_ISCHR, "a character device"),
                        (stat.S_ISBLK, "a block device"), (stat.S_ISFIFO, "a named pipe"),
                        (stat.S_ISSOCK, "a socket")):
         if test(mode):
@@ -150,15 +150,14 @@ def folder(path: str | Path, label: str) -> Path:
     while True:
         try:
             st = os.stat(q)
-        except FileNotFoundError:
+        except (FileNotFoundError, NotADirectoryError):
             q = q.parent
             continue
         except OSError as exc:
             raise UserError(f"{label} {text}: cannot use {q}: {exc.strerror}") from None
         if not stat.S_ISDIR(st.st_mode):
-            where = "" if q == p else f" ({q} is {_kind(st.st_mode)})"
-            raise UserError(f"{label} {text}: is {_kind(st.st_mode) if q == p else 'not a folder'}"
-                            f"{where}; expected a folder")
+            raise UserError(f"{label} {text}: {'it' if q == p else q} is {_kind(st.st_mode)}, "
+                            f"not a folder")
         return p
 
 

@@ -213,9 +213,14 @@ def default_rrd_path(scn: Scenario, out_dir: str | Path | None) -> Path:
     return p
 
 
-def _create_rrd(scn: Scenario, out: Path, rrd: Path) -> Path:
+def _create_rrd(scn: Scenario, out: Path, rrd: Path, created: list[Path]) -> Path:
     """Create the output folder and the .rrd exclusively (O_EXCL: never an existing file, even
-    one created since the check); a fresh name again if a concurrent run took this one."""
+    one created since the check); a fresh name again if a concurrent run took this one.
+    ``created`` receives the folders made, to remove them again if the input proves invalid."""
+    p = out
+    while not p.exists():
+        created.append(p)
+        p = p.parent
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -260,10 +265,11 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
     sinks = recorder.sinks
     sinks += [metrics] + ([mem] if mem else [])
     rlog = None
+    created: list[Path] = []
     try:
         if do_log or spawn or connect:
             if rrd is not None:
-                rrd = _create_rrd(scn, out, rrd)
+                rrd = _create_rrd(scn, out, rrd, created)
             rlog = open_log(built, rrd, spawn=spawn, connect=connect)
             sinks.append(rlog)
         if on_start:
@@ -282,6 +288,11 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
         built.close()
         if isinstance(exc, UserError) and rrd is not None:
             rrd.unlink(missing_ok=True)  # invalid input (an FMU that cannot load): nothing written
+            for d in created:
+                try:
+                    d.rmdir()
+                except OSError:
+                    break
         raise
     built.close()
     if rlog is not None:
