@@ -22,3 +22,17 @@ def fmu_cache(tmp_path_factory) -> Path:
         os.environ.pop("COSIM_FMU_CACHE", None)
     else:
         os.environ["COSIM_FMU_CACHE"] = old
+
+
+#: The fault-injection FMU's model folder (tests/fmus/fault: model.toml, model.c, README.md).
+FAULT_DIR = Path(__file__).parent / "fmus" / "fault"
+#: Its fault modes, as the value of its parameter ``fault``.
+FAULTS = {"none": 0, "error": 1, "discard": 2, "nan": 3, "segfault": 4, "abort": 5, "hang": 6, "exit": 7}
+
+
+@pytest.fixture(scope="session")
+def fault_fmus(fmu_cache) -> dict[int, Path]:
+    """The fault-injection FMU built from tests/fmus/fault as FMI 2.0 and 3.0, once per session
+    (the fault mode is a parameter: ``params = { fault = FAULTS["segfault"] }``)."""
+    from cosim.fmu_build import build
+    return {v: build("fault", fmi_version=v, source_dir=FAULT_DIR) for v in (2, 3)}
