@@ -7,7 +7,8 @@
     cosim blocks
 
 Exit codes: 0 done (a diverged closed loop is a result and is reported, unless --strict),
-2 invalid input (nothing was run, no file written), 1 failure while running.
+2 invalid input (nothing was run, no file written), 1 failure while running, 130 / 143 stopped
+by SIGINT / SIGTERM (at the next step, with the log flushed and closed).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import os
 import sys
 from pathlib import Path
 
-from .errors import CosimError, UserError
+from .errors import CosimError, RunInterrupted, UserError
 
 EXIT_OK, EXIT_RUN, EXIT_INPUT = 0, 1, 2
 
@@ -73,7 +74,8 @@ def cmd_run(a) -> int:
     try:
         res = runner.run(a.scenario, t_end=a.t_end, step=a.step, overrides=_overrides(a.set),
                          out_dir=a.out, log=False if a.no_log else None, spawn=a.spawn,
-                         connect=a.connect, keep=False, progress=progress, on_start=on_start)
+                         connect=a.connect, keep=False, progress=progress, on_start=on_start,
+                         isolate=a.isolate)
         if bar is not None and res.status == "completed":
             bar.update(bar.total - bar.n)  # the last progress call comes a little before the end
     finally:
@@ -153,6 +155,8 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--connect", metavar="URL", help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     r.add_argument("--no-log", action="store_true", help="write no .rrd file")
     r.add_argument("--strict", action="store_true", help="exit 1 when the closed loop diverges")
+    r.add_argument("--isolate", action="store_true",
+                   help="run every FMU in a child process (as isolate = true on each FMU component)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
 
@@ -180,6 +184,11 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_INPUT
+    except RunInterrupted as exc:
+        rrd = getattr(exc, "rrd", None)
+        print(f"\n{exc}; " + (f"the log was flushed and closed: {rrd}" if rrd else "no log"),
+              file=sys.stderr)
+        return 128 + exc.signal
     except KeyboardInterrupt:
         print("\ninterrupted; the log was flushed up to this point", file=sys.stderr)
         return 130
@@ -189,6 +198,10 @@ def main(argv: list[str] | None = None) -> int:
     except CosimError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_RUN
+    finally:
+        from . import guard
+        for note in guard.stale_notes():
+            print(f"note: {note}", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -90,3 +90,29 @@ class DivergedError(RunError):
                  port: str | None = None):
         self.time, self.block, self.port = time, block, port
         super().__init__(message)
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """The run was stopped by a signal (SIGINT or SIGTERM) at the step at ``time``; the log was
+    flushed and closed. A ``KeyboardInterrupt``, so that every cleanup path treats it like Ctrl-C;
+    the CLI exits with 128 + ``signal`` (130 for SIGINT, 143 for SIGTERM)."""
+
+    def __init__(self, signal: int, time: float):
+        import signal as _signal
+        self.signal, self.time = int(signal), float(time)
+        try:
+            self.signal_name = _signal.Signals(self.signal).name
+        except ValueError:
+            self.signal_name = f"signal {self.signal}"
+        super().__init__(f"interrupted by {self.signal_name} at t = {self.time:.6g} s")
+
+
+class FMUCrashError(FMUError):
+    """An FMU run in a child process (``isolate = true``) that died (a signal or an exit) or did
+    not return from a call within ``timeout_s``; the message says which, in which FMI function
+    and at what simulated time (CLI exit 1)."""
+
+    def __init__(self, message: str, *, block: str | None = None, function: str | None = None,
+                 time: float | None = None):
+        self.block, self.function, self.status, self.time = block, function, None, time
+        RuntimeError.__init__(self, message)

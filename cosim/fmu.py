@@ -18,7 +18,6 @@ from __future__ import annotations
 import ctypes
 import re
 import shutil
-import tempfile
 import zipfile
 from collections import defaultdict
 from pathlib import Path, PurePosixPath
@@ -26,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from . import guard
 from .block import Block, Port
 from .errors import FMUError, FMUFileError, ScenarioError
 
@@ -261,7 +261,7 @@ class FMUBlock(Block):
         self._t = t0
         fn = "extract"
         try:
-            self._unzipdir = tempfile.mkdtemp(prefix=f"cosim-{self.name}-")
+            self._unzipdir = guard.mkdtemp(prefix=f"cosim-{self.name}-")  # removed even after a kill
             fmpy.extract(str(self.path), self._unzipdir)
             cls = FMU2Slave if self.fmi_version == 2 else FMU3Slave
             fn = "load binary"
@@ -379,6 +379,7 @@ class FMUBlock(Block):
             return get
 
         self.refresh = getter(self.state_outputs, names[0])  # type: ignore[method-assign]
+        self.refresh.fmi_call = (block, names[0])  # for the watchdog's message (cosim.guard)
         get_ft = getter(self.feedthrough_outputs, names[0])
         has_ft = bool(self.feedthrough_outputs)
 
@@ -398,6 +399,7 @@ class FMUBlock(Block):
                 if has_ft:
                     get_ft(t)
         self.io = io  # type: ignore[method-assign]
+        io.fmi_call = (block, names[1] if nvr_in else names[0])
 
         if v2:
             def advance(t, H):
@@ -421,6 +423,7 @@ class FMUBlock(Block):
                                        "(terminateSimulation = true)", block=block, function=names[2], time=t)
                     fail(names[2], st, t)
         self.advance = advance  # type: ignore[method-assign]
+        advance.fmi_call = (block, names[2])
 
     def refresh(self, t: float) -> None:  # replaced per instance by _bind_fast_calls
         raise FMUError("the FMU is not started", block=self.name, function="refresh")

@@ -60,6 +60,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
 
+from . import guard
 from .errors import BuildError, UserError
 
 try:
@@ -636,7 +637,7 @@ def build(model: str, *, fmi_version: int = 2, out_dir: Path | None = None,
 def _compile_fmu(spec: ModelSpec, fmi_version: int, cc: list[str], plat: str, target: Path,
                  source_dir: Path, common_files: list[Path], fmi_headers: list[Path],
                  model_files: list[Path], extra: dict[str, str]) -> None:
-    with tempfile.TemporaryDirectory(prefix=f"cosim-fmu-{spec.name}-") as tmpdir:
+    with tempfile.TemporaryDirectory(prefix=f"cosim-fmu-{spec.name}-", dir=guard.scratch_dir()) as tmpdir:
         tmp = Path(tmpdir)
         gen = tmp / "gen"
         gen.mkdir()
@@ -796,7 +797,7 @@ def _build_for_robot(model: str, robot: str | Path | None, *, fmi_version: int,
     }
     values.update(start_values or {})
     headers = {"robot_kinematics.h": kinematics_header(desc), **dict(extra_headers or {})}
-    with tempfile.TemporaryDirectory(prefix=f"cosim-{model}-{ident}-") as tmp:
+    with tempfile.TemporaryDirectory(prefix=f"cosim-{model}-{ident}-", dir=guard.scratch_dir()) as tmp:
         gen = Path(tmp) / model
         gen.mkdir()
         for f in _model_sources(src):

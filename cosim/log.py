@@ -32,9 +32,12 @@ Entity paths
 Cost
     :meth:`RunLog.append` copies one row into a preallocated chunk buffer (one
     ``np.concatenate(..., out=row)``); when the buffer is full it is sent with one
-    ``send_columns`` per entity and reused, so memory does not grow with the run. Before sending
-    a chunk the stream is flushed (waiting for the previous chunk to reach the file), which bounds
-    the data in flight to one chunk even when the disk is slower than the simulation.
+    ``send_columns`` per entity and reused, so memory does not grow with the run. After sending
+    a chunk the stream is flushed: the chunk is in the file (written through to the operating
+    system) when the call returns, so a process killed or crashed later loses only the rows not
+    yet sent, and nothing piles up in flight when the disk is slower than the simulation.
+    Rerun's file sink alone keeps the last chunks in memory until a flush (checked with rerun
+    0.41: kill -9 after three unflushed sends left one readable chunk).
     :meth:`RunLog.write` takes a whole chunk at once (the sink protocol of the master's recorder).
     The only memory that grows is Rerun's own manifest for the file footer, about 1 kB per chunk
     sent (``footer=False`` removes it; see :class:`RunLog`).
@@ -474,8 +477,6 @@ class RunLog:
 
     def _send(self, t: np.ndarray, data: np.ndarray) -> None:
         rr, rec, p = _rr(), self.rec, self._plan
-        # Wait for the previous chunk to reach the sinks: bounds what is in flight to one chunk.
-        self._wait()
         n = t.size
         times = [rr.TimeColumn(SIM_TIME, duration=_ns_array(t))]
         cols = np.ascontiguousarray(data.T)
@@ -500,6 +501,8 @@ class RunLog:
         if p.arm_q is not None:
             self._send_arm(t, data)
         self.rows += n
+        # Written through before returning: what was sent survives a kill of the process.
+        self._wait()
 
     def _send_arm(self, t: np.ndarray, data: np.ndarray) -> None:
         p = self._plan

@@ -28,8 +28,10 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from . import guard
 from .block import Block, Port
-from .errors import AlgebraicLoopError, ConnectionError_, CosimError, DivergedError, RunError, ScenarioError
+from .errors import (AlgebraicLoopError, ConnectionError_, CosimError, DivergedError, RunError,
+                     RunInterrupted, ScenarioError)
 
 
 @dataclass(frozen=True)
@@ -286,9 +288,15 @@ class Master:
     # ---------- running ----------
     def run(self, t_end: float, *, t0: float = 0.0, recorder: Recorder | None = None,
             record_every: int = 1, progress: Callable[[float], None] | None = None,
-            diverge_bound: float = 1e6, check_every: int = 100) -> RunStats:
+            diverge_bound: float = 1e6, check_every: int = 100,
+            flush_interval: float = 1.0) -> RunStats:
         """Run from t0 to t_end (rounded to the step grid). Always closes the blocks and the
-        recorder; a diverged loop is reported in the returned stats, not raised."""
+        recorder; a diverged loop is reported in the returned stats, not raised.
+
+        The recorder hands its rows to the sinks when its chunk is full and at least every
+        ``flush_interval`` seconds of wall time, so that a process killed midway loses no more.
+        A stop request (:data:`cosim.guard.STOP`, set by SIGINT/SIGTERM) ends the run after
+        the row of the current step, raising :class:`RunInterrupted`."""
         h = self.h
         if not (t_end >= t0):
             raise ScenarioError(f"end time must be >= {t0}, got {t_end}", file=self.file, field="simulation.t_end")
@@ -301,6 +309,8 @@ class Master:
             rec_get = itemgetter(*slots) if len(slots) > 1 else (lambda v, s=slots[0]: (v[s],))
         lim = {i: (diverge_bound if self._port_of_slot(i).bounded else math.inf) for i in range(self.n_outputs)}
         check_slots = list(lim.items())
+        stop = guard.STOP
+        clock = _time.monotonic
         wall0 = _time.perf_counter()
         k = 0
         t = t0
@@ -329,6 +339,7 @@ class Master:
             progress_every = (max(1, min(n_steps // 200 + 1, int(0.05 / h) + 1)) if progress
                               else n_steps + 1)
             next_progress = progress_every
+            next_flush = clock() + flush_interval
             while True:
                 t = t0 + k * h
                 io_j, adv_j, ref_j = phase(k % P)
@@ -339,13 +350,17 @@ class Master:
                     rec_t[i] = t
                     np.concatenate(rec_get(vals), out=rows[i])
                     recorder.n = i = i + 1
-                    if i == rec_n:
+                    if i == rec_n or clock() >= next_flush:
                         recorder.flush()
+                        next_flush = clock() + flush_interval
                 if k >= next_check or k == n_steps:
                     self._check(t, check_slots, diverge_bound)
                     next_check = k + check_every
                 if k == n_steps:
                     break
+                if stop[0]:
+                    stop[1] = True
+                    raise RunInterrupted(stop[0], t)
                 for f, H in adv_j:
                     f(t, H)
                 k += 1
@@ -358,8 +373,9 @@ class Master:
             stats.status = "completed"
         except DivergedError as exc:
             stats.status, stats.message = "diverged", self._earliest(recorder, diverge_bound, str(exc))
-        except KeyboardInterrupt:
-            stats.status, stats.message = "interrupted", f"interrupted at t = {t:.6g} s"
+        except KeyboardInterrupt as exc:
+            stats.status, stats.message = "interrupted", (
+                str(exc) if isinstance(exc, RunInterrupted) else f"interrupted at t = {t:.6g} s")
             raise
         except Exception as exc:
             # A block that fails on a state that has blown up (an FMU refusing a non-finite state,

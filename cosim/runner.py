@@ -14,8 +14,9 @@ from typing import Any, Callable
 
 import numpy as np
 
+from . import guard
 from .block import Block
-from .errors import ScenarioError
+from .errors import RunInterrupted, ScenarioError
 from .master import Master, Recorder, RunStats
 from .results import MemorySink, MetricsSink, Result
 from .scenario import Scenario, build_block, load
@@ -37,12 +38,13 @@ class Built:
             b.close()
 
 
-def build(scn: Scenario) -> Built:
-    """Instantiate every component and the master; validates ports, connections and loops."""
+def build(scn: Scenario, *, isolate: bool = False) -> Built:
+    """Instantiate every component and the master; validates ports, connections and loops.
+    ``isolate`` runs every FMU in a child process (as ``isolate = true`` on a component does)."""
     blocks: list[Block] = []
     try:
         for spec in scn.components:
-            blocks.append(build_block(spec, scn.file))
+            blocks.append(build_block(spec, scn.file, isolate=isolate))
         constants = {(spec.name, k): v for spec in scn.components for k, v in spec.inputs.items()}
         master = Master(blocks, scn.connections, scn.step, constants=constants, file=scn.file)
     except BaseException:
@@ -173,15 +175,28 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
         overrides: dict[str, Any] | None = None, *, out_dir: str | Path | None = None,
         log: bool | None = None, spawn: bool = False, connect: str | None = None,
         keep: bool = True, progress: Callable[[float], None] | None = None,
-        on_start: Callable[[Built, Path | None], None] | None = None) -> Result:
+        on_start: Callable[[Built, Path | None], None] | None = None,
+        isolate: bool = False) -> Result:
     """Run a scenario file.
 
     ``overrides`` maps dotted field paths to values (``{"controller.params.Lambda": [10, 10]}``);
     ``log=False`` writes no .rrd (``None``: as the scenario's ``logging.enabled`` says);
-    ``keep=False`` keeps no signals in memory (only metrics), for long runs.
+    ``keep=False`` keeps no signals in memory (only metrics), for long runs; ``isolate`` runs
+    every FMU in a child process.
+
+    Called from the main thread, SIGINT and SIGTERM stop the run at the next step with the log
+    flushed and closed (:class:`~cosim.errors.RunInterrupted`; see :mod:`cosim.guard`).
     """
     scn = load(path, overrides, t_end=t_end, step=step)
-    built = build(scn)
+    guard.scratch_dir()  # made now, so that the folders of killed runs are removed at this start
+    with guard.signals():
+        return _run(scn, out_dir=out_dir, log=log, spawn=spawn, connect=connect, keep=keep,
+                    progress=progress, on_start=on_start, isolate=isolate)
+
+
+def _run(scn: Scenario, *, out_dir, log, spawn, connect, keep, progress, on_start,
+         isolate) -> Result:
+    built = build(scn, isolate=isolate)
     master = built.master
     sig = master.signals()
     recorder = Recorder([n for n, _ in sig], [p.size for _, p in sig], [], chunk=chunk_rows(scn))
@@ -199,24 +214,43 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
             rrd = default_rrd_path(scn, out_dir) if do_log else None
             rlog = open_log(built, rrd, spawn=spawn, connect=connect)
             sinks.append(rlog)
+            guard.note_log(rrd)
+
+            def emergency(status: str) -> None:  # the watchdog's thread, the main one stuck in an FMU
+                try:
+                    recorder.bound = None
+                    recorder.flush()
+                finally:
+                    rlog.close(status)
+                    guard.note_log(None)
+            guard.set_emergency(emergency)
         if on_start:
             on_start(built, rrd)
         stats: RunStats = master.run(scn.t_end, t0=scn.t_start, recorder=recorder,
                                      record_every=scn.logging.every, progress=progress,
-                                     diverge_bound=scn.diverge_bound)
-    except KeyboardInterrupt:
+                                     diverge_bound=scn.diverge_bound,
+                                     flush_interval=scn.logging.flush_interval)
+    except KeyboardInterrupt as exc:
+        guard.set_emergency(None)
         if rlog is not None:
-            rlog.close(f"interrupted at t = {rlog.t_last:.6g} s")
+            rlog.close(str(exc) if isinstance(exc, RunInterrupted)
+                       else f"interrupted at t = {rlog.t_last:.6g} s")
+            guard.note_log(None)
         built.close()
+        exc.rrd = rrd  # type: ignore[attr-defined]  # for the CLI's message
         raise
     except BaseException as exc:
+        guard.set_emergency(None)
         if rlog is not None:
             rlog.close(f"run failed at t = {rlog.t_last:.6g} s: {exc}")
+            guard.note_log(None)
         built.close()
         raise
+    guard.set_emergency(None)
     built.close()
     if rlog is not None:
         rlog.close(stats.message if stats.status != "completed" else None)
+        guard.note_log(None)
     m = metrics.metrics()
     sim_time = stats.t_end - scn.t_start
     wall = stats.wall_time  # the master's loop, including starting the blocks

@@ -54,10 +54,12 @@ from .params import Vector, convert, parse
 
 TOP_KEYS = {"scenario", "simulation", "components", "controller", "reference", "connections", "logging"}
 COMPONENT_KEYS = {"fmu", "block", "generator", "params", "rate", "inputs", "ports", "fmi_version", "description",
-                  "robot"}
+                  "robot", "isolate", "timeout_s"}
+#: Seconds an isolated FMU may take for one call before the run gives up on it (``timeout_s``).
+DEFAULT_TIMEOUT_S = 10.0
 SIM_KEYS = {"t_end", "step", "t_start", "diverge_bound"}
 LOG_KEYS = {"enabled", "dir", "file", "every", "q", "q_d", "tau", "theta_hat", "theta_true", "arm_model",
-            "chunk_rows"}
+            "chunk_rows", "flush_interval"}
 
 
 @dataclass
@@ -72,6 +74,8 @@ class ComponentSpec:
     ports: dict[str, list[str]] = field(default_factory=dict)
     fmi_version: int = 2
     robot: str | None = None        # for an FMU generated per robot (fmu = "serial_arm")
+    isolate: bool = False           # run the FMU in a child process (cosim.isolate)
+    timeout_s: float = DEFAULT_TIMEOUT_S  # longest FMI call of an isolated FMU
 
 
 @dataclass
@@ -81,6 +85,7 @@ class LoggingSpec:
     file: str | None = None
     every: int = 1
     chunk_rows: int | None = None  # rows per chunk sent to Rerun; None: from the run's length
+    flush_interval: float = 1.0    # s of wall time at most between two sends to Rerun
     q: str | None = None
     q_d: str | None = None
     tau: str | None = None
@@ -154,7 +159,7 @@ def apply_overrides(data: dict, overrides: dict[str, Any] | None, file: str) -> 
             for other in _KIND_KEYS - {keys[-1]}:
                 d.pop(other, None)
             if keys[-1] != "fmu":
-                for fmu_only in ("ports", "fmi_version"):
+                for fmu_only in ("ports", "fmi_version", "isolate", "timeout_s"):
                     d.pop(fmu_only, None)
     return data
 
@@ -246,6 +251,7 @@ def load(path: str | Path, overrides: dict[str, Any] | None = None, *,
     _unknown(lg, LOG_KEYS, f, "logging")
     log = LoggingSpec()
     for k, tp in (("enabled", bool), ("dir", str), ("file", str), ("every", int), ("chunk_rows", int),
+                  ("flush_interval", float),
                   ("q", str), ("q_d", str), ("tau", str), ("theta_hat", str), ("arm_model", str),
                   ("theta_true", Vector)):
         if k in lg:
@@ -254,6 +260,9 @@ def load(path: str | Path, overrides: dict[str, Any] | None = None, *,
         raise _err("every must be >= 1", f, "logging.every")
     if log.chunk_rows is not None and log.chunk_rows < 1:
         raise _err("chunk_rows must be >= 1", f, "logging.chunk_rows")
+    if not 0 <= log.flush_interval <= 3600:
+        raise _err(f"flush_interval must be between 0 and 3600 (seconds of wall time between two "
+                   f"sends of the log), got {log.flush_interval}", f, "logging.flush_interval")
 
     return Scenario(path=path, name=name, description=description, text=text, t_end=t_end_v,
                     step=step_v, t_start=t_start, diverge_bound=bound, components=comps,
@@ -279,8 +288,16 @@ def _component(name: str, where: str, tbl: Any, path: Path, f: str) -> Component
     inputs = _table(tbl.get("inputs", {}), f, f"{where}.inputs")
     ports = _table(tbl.get("ports", {}), f, f"{where}.ports")
     fmi_version = tbl.get("fmi_version", 2)
+    isolate = tbl.get("isolate", False)
+    if not isinstance(isolate, bool):
+        raise _err(f"expected true or false, got {isolate!r}", f, f"{where}.isolate")
+    timeout_s = tbl.get("timeout_s", DEFAULT_TIMEOUT_S)
+    if (isinstance(timeout_s, bool) or not isinstance(timeout_s, (int, float))
+            or not 0 < timeout_s <= 86400):
+        raise _err(f"expected seconds between 0 and 86400 (the longest FMI call of an isolated "
+                   f"FMU), got {timeout_s!r}", f, f"{where}.timeout_s")
     if kind != "fmu":
-        for k in ("ports", "fmi_version"):
+        for k in ("ports", "fmi_version", "isolate", "timeout_s"):
             if k in tbl:
                 raise _err(f"'{k}' applies to FMUs only", f, f"{where}.{k}")
     if fmi_version not in (2, 3):
@@ -310,7 +327,7 @@ def _component(name: str, where: str, tbl: Any, path: Path, f: str) -> Component
         robot = None
     return ComponentSpec(name=name, where=where, kind="fmu" if kind == "fmu" else "block", ref=ref,
                          params=params, rate=rate, inputs=inputs, ports=ports, fmi_version=fmi_version,
-                         robot=robot)
+                         robot=robot, isolate=isolate, timeout_s=float(timeout_s))
 
 
 def _robot(tbl: dict, kind: str, ref: str, where: str, path: Path, f: str) -> str | None:
@@ -347,8 +364,9 @@ def _is_path(ref: str) -> bool:
     return ref.endswith(".fmu") or "/" in ref or "\\" in ref
 
 
-def build_block(spec: ComponentSpec, file: str) -> Block:
-    """Instantiate one component (building a project FMU from ``fmus/`` if needed)."""
+def build_block(spec: ComponentSpec, file: str, *, isolate: bool = False) -> Block:
+    """Instantiate one component (building a project FMU from ``fmus/`` if needed); an FMU with
+    ``isolate`` (or any FMU when ``isolate`` is given) runs in a child process."""
     if spec.kind == "fmu":
         from .fmu import FMUBlock
         path = spec.ref
@@ -364,6 +382,11 @@ def build_block(spec: ComponentSpec, file: str) -> Block:
                 raise _err(str(exc), file, f"{spec.where}.fmu") from None
         from .errors import FMUFileError
         try:
+            if spec.isolate or isolate:
+                from .isolate import IsolatedFMU
+                return IsolatedFMU(spec.name, path, params=spec.params, ports=spec.ports,
+                                   rate=spec.rate, where=spec.where, file=file,
+                                   timeout_s=spec.timeout_s)
             return FMUBlock(spec.name, path, params=spec.params, ports=spec.ports, rate=spec.rate,
                             where=spec.where, file=file)
         except FMUFileError as exc:
