@@ -13,14 +13,18 @@ it. A call that does not return within ``timeout_s`` (default
 Exchange
     Values go through one shared memory segment of float64 (an anonymous ``memfd`` mapped by
     both processes: nothing in ``/dev/shm`` to leak when a process is killed): the time, the
-    step, the inputs and the outputs. Each command is one byte on a socket pair and each reply
-    one byte back, so a communication step costs one round trip: ``advance`` sends the step,
+    step, the inputs and the outputs. Each command is one byte on a pipe and each reply one
+    byte on another (a blocking read: on a machine with more runnable processes than cores,
+    spinning on the shared memory cost 50 times more than a pipe, and poll() with a timeout
+    doubled the cost of a round trip), so a communication step costs one round trip: ``advance`` sends the step,
     and the child sets the inputs, steps, gets the state outputs and writes them to the shared
     memory, from which ``refresh`` copies them without a second round trip (nothing touches the
     FMU between its step and its refresh, so the FMI calls are those of the in-process block,
     in the same order). An FMU with direct-feedthrough outputs takes a second round trip in
-    ``io``. The socket also tells the death of the child at once (end of file). Errors raised
-    in the child (an FMI status above Warning) come back as the same exception.
+    ``io``. The reply pipe also tells the death of the child at once (end of file). A monitor
+    thread kills a child whose call has lasted longer than ``timeout_s``, or than one second
+    after SIGINT/SIGTERM, which ends the master's blocked read the same way. Errors raised in
+    the child (an FMI status above Warning) come back as the same exception.
 
 The child ignores SIGINT and SIGTERM (Ctrl-C reaches the whole process group; the master stops
 the run and closes the child), and dies with its parent (``PR_SET_PDEATHSIG``), so no FMU
@@ -32,10 +36,9 @@ from __future__ import annotations
 import mmap
 import os
 import pickle
-import select
-import socket
 import subprocess
 import sys
+import threading
 import time
 from typing import Any
 
@@ -66,48 +69,66 @@ class IsolatedFMU(FMUBlock):
         self._init = dict(name=name, path=str(path), params=params, ports=ports, rate=rate,
                           where=where, file=file)
         self._proc: subprocess.Popen | None = None
-        self._sock: socket.socket | None = None
         self._mem: mmap.mmap | None = None
+        self._fds: tuple[int, int] | None = None    # (command pipe, reply pipe)
+        self._seq = [0, 0]        # calls sent, calls answered: read by the monitor thread
+        self._limit = [self.timeout_s]
+        self._killed: tuple | None = None           # why the monitor killed the child
+        self._monitor: threading.Thread | None = None
         v2 = self.fmi_version == 2
         self._fn = {"set": "fmi2SetReal" if v2 else "fmi3SetFloat64",
                     "get": "fmi2GetReal" if v2 else "fmi3GetFloat64",
                     "step": "fmi2DoStep" if v2 else "fmi3DoStep"}
         self._fn["io"] = self._fn["set"] if self.inputs else self._fn["get"]
 
-    # ---------- the child ----------
     def start(self, t0: float) -> None:
         n_in = sum(p.size for p in self.inputs)
         n_out = sum(p.size for p in self.outputs)
         size = 8 * (_HEADER + n_in + n_out)
         mfd = os.memfd_create(f"cosim-{self.name}", os.MFD_CLOEXEC)
-        parent, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+        cmd_r, cmd_w = os.pipe2(os.O_CLOEXEC)
+        rep_r, rep_w = os.pipe2(os.O_CLOEXEC)
         try:
             os.ftruncate(mfd, size)
             self._mem = mmap.mmap(mfd, size)
             env = {**os.environ, "COSIM_SCRATCH": str(guard.scratch_dir())}
             self._proc = subprocess.Popen(
-                [sys.executable, "-m", "cosim.isolate", str(child.fileno()), str(mfd)],
-                pass_fds=(child.fileno(), mfd), env=env, stdin=subprocess.DEVNULL)
+                [sys.executable, "-m", "cosim.isolate", str(cmd_r), str(rep_w), str(mfd)],
+                pass_fds=(cmd_r, rep_w, mfd), env=env, stdin=subprocess.DEVNULL)
+        except BaseException:
+            for fd in (cmd_w, rep_r):
+                os.close(fd)
+            raise
         finally:
-            child.close()
-            os.close(mfd)
-        self._sock = parent
-        self._fd = parent.fileno()
-        self._poll = select.poll()
-        self._poll.register(self._fd, select.POLLIN)
+            for fd in (mfd, cmd_r, rep_w):  # the child's ends: its death closes the reply pipe
+                os.close(fd)
+        self._fds = (cmd_w, rep_r)
         shm = np.frombuffer(self._mem, dtype=np.float64)
         self._shm = shm
         self._in = shm[_HEADER:_HEADER + n_in]
         self._out = shm[_HEADER + n_in:]
+        self._monitor = threading.Thread(target=self._watch, name=f"cosim-isolate-{self.name}",
+                                         daemon=True)
+        self._monitor.start()
         msg = pickle.dumps({**self._init, "comm_step": self.comm_step, "t0": t0})
-        os.write(self._fd, _START + len(msg).to_bytes(8, "little") + msg)
-        self._wait(t0, "start", max(self.timeout_s, STARTUP_S))
+        self._limit[0] = max(self.timeout_s, STARTUP_S)
+        self._call(_START + len(msg).to_bytes(8, "little") + msg, t0, "start")
+        self._limit[0] = self.timeout_s
         self._bind(t0)
 
+    def _call(self, cmd: bytes, t: float, what: str) -> None:
+        seq = self._seq
+        seq[0] += 1
+        os.write(self._fds[0], cmd)
+        r = os.read(self._fds[1], 1)
+        seq[1] = seq[0]
+        if r != _OK:
+            self._failed(r, t, what)
+
     def _bind(self, t0: float) -> None:
-        vals, shm, fd, wait = self._vals, self._shm, self._fd, self._wait
-        write, poll, read = os.write, self._poll.poll, os.read
-        slice_ms = 250
+        vals, shm, seq = self._vals, self._shm, self._seq
+        (w, r), write, read = self._fds, os.write, os.read
+        failed = self._failed
 
         def views(ports, base):
             out, k = [], 0
@@ -122,16 +143,13 @@ class IsolatedFMU(FMUBlock):
         ft = [(self._out_slots[i], out_views[i]) for i in self.feedthrough_outputs]
         fn = self._fn
 
-        timeout = self.timeout_s
-
         def call(cmd: bytes, t: float, what: str) -> None:
-            write(fd, cmd)
-            if poll(slice_ms):
-                r = read(fd, 1)
-                if r != _OK:
-                    wait(t, what, timeout, r)
-            else:
-                wait(t, what, timeout, None, slice_ms / 1000)
+            seq[0] += 1
+            write(w, cmd)
+            reply = read(r, 1)  # blocking: the monitor thread handles hangs and stop requests
+            seq[1] = seq[0]
+            if reply != _OK:
+                failed(reply, t, what)
 
         def copy_in() -> None:
             for dst, s in in_pairs:
@@ -168,32 +186,50 @@ class IsolatedFMU(FMUBlock):
         self.io, self.advance, self.refresh = io, advance, refresh  # type: ignore[method-assign]
         refresh(t0)
 
-    def _wait(self, t: float, what: str, timeout: float, reply: bytes | None = None,
-              waited: float = 0.0) -> None:
-        """The child's reply to the last command: ``reply`` if the fast path read one, else
-        wait for it in slices (to see stop requests) for up to ``timeout`` (``waited``
-        already). Returns on OK; raises the child's error, or on its death, a timeout or a stop."""
-        t_start = time.monotonic() - waited
-        while reply is None:
-            if self._poll.poll(250):
-                reply = os.read(self._fd, 1)
-                break
-            waited = time.monotonic() - t_start
+    def _watch(self) -> None:
+        """Monitor thread: kill the child when a call takes longer than the limit, or than
+        GRACE_S after a stop request; the master's blocked read then sees the end of file."""
+        seq, last, since = self._seq, -1, 0.0
+        while self._fds is not None and self._proc is not None:
+            time.sleep(0.05)
+            sent = seq[0]
+            if sent == seq[1]:
+                last = -1
+                continue
+            now = time.monotonic()
+            if sent != last:
+                last, since = sent, now
+                continue
+            waited = now - since
             if guard.STOP[0] and waited >= guard.GRACE_S:
-                self._kill()
-                guard.STOP[1] = True
-                raise RunInterrupted(guard.STOP[0], t)
-            if waited >= timeout:
-                fn = self._what(what)
-                self._kill()
-                raise FMUCrashError(f"block '{self.name}' did not return from {fn} within "
-                                    f"{timeout:g} s at t = {t:.6g} s",
-                                    block=self.name, function=fn, time=t)
-        if reply == _OK:
+                self._killed = ("stop", guard.STOP[0])
+            elif waited >= self._limit[0]:
+                self._killed = ("timeout", self._limit[0])
+            else:
+                continue
+            proc = self._proc
+            if proc is not None and proc.poll() is None:
+                proc.kill()
             return
+
+    def _failed(self, reply: bytes, t: float, what: str) -> None:
+        """The reply to a call was not OK: raise the child's error, or say why it is gone."""
         if reply == _ERR:
             raise self._child_error()
-        self._crashed(t, what)  # end of file: the child is gone
+        fn = self._what(what)
+        proc = self._proc
+        code = proc.wait(timeout=5) if proc is not None else None
+        killed = self._killed
+        if killed and killed[0] == "stop":
+            guard.STOP[1] = True
+            raise RunInterrupted(killed[1], t)
+        if killed:
+            raise FMUCrashError(f"block '{self.name}' did not return from {fn} within "
+                                f"{killed[1]:g} s at t = {t:.6g} s",
+                                block=self.name, function=fn, time=t)
+        how = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+        raise FMUCrashError(f"block '{self.name}' crashed ({how}) in {fn} at t = {t:.6g} s",
+                            block=self.name, function=fn, time=t)
 
     def _what(self, what: str) -> str:
         if what == "start":
@@ -216,42 +252,32 @@ class IsolatedFMU(FMUBlock):
     def _read_exact(self, n: int) -> bytes:
         buf = b""
         while len(buf) < n:
-            chunk = os.read(self._fd, n - len(buf))
+            chunk = os.read(self._fds[1], n - len(buf))
             if not chunk:
                 raise FMUCrashError(f"block '{self.name}': its process ended mid-reply",
                                     block=self.name)
             buf += chunk
         return buf
 
-    def _crashed(self, t: float, what: str) -> None:
-        proc = self._proc
-        code = proc.wait(timeout=5) if proc is not None else None
-        how = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
-        fn = self._what(what)
-        raise FMUCrashError(f"block '{self.name}' crashed ({how}) in {fn} at t = {t:.6g} s",
-                            block=self.name, function=fn, time=t)
-
-    def _kill(self) -> None:
-        if self._proc is not None and self._proc.poll() is None:
-            self._proc.kill()
-            self._proc.wait()
-
     def close(self) -> None:
         for k in ("refresh", "io", "advance"):
             self.__dict__.pop(k, None)
-        proc, self._proc = self._proc, None
+        proc, fds = self._proc, self._fds
         if proc is not None:
             try:
-                if proc.poll() is None:
-                    os.write(self._fd, _QUIT)
+                if proc.poll() is None and fds is not None:
+                    os.write(fds[0], _QUIT)
                     # freeing an FMU is quick; one that hangs there is killed
                     proc.wait(timeout=min(self.timeout_s, 10.0))
             except (OSError, subprocess.TimeoutExpired):
                 proc.kill()
                 proc.wait()
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
+        self._proc, self._fds = None, None
+        for fd in fds or ():
+            os.close(fd)
+        if self._monitor is not None:
+            self._monitor.join(timeout=1)
+            self._monitor = None
         self._shm = self._in = self._out = None  # type: ignore[assignment]
         if self._mem is not None:
             try:
@@ -262,10 +288,10 @@ class IsolatedFMU(FMUBlock):
 
 
 # ---------------------------------------------------------------------------------------------
-# the child: python -m cosim.isolate SOCKET_FD MEMFD
+# the child: python -m cosim.isolate COMMAND_FD REPLY_FD MEMFD
 
 
-def _child(sock_fd: int, mem_fd: int) -> int:
+def _child(cmd_fd: int, rep_fd: int, mem_fd: int) -> int:
     import ctypes
     import signal as sig
     sig.signal(sig.SIGINT, sig.SIG_IGN)   # the master decides when the run stops
@@ -282,7 +308,7 @@ def _child(sock_fd: int, mem_fd: int) -> int:
     def read_exact(n: int) -> bytes:
         buf = b""
         while len(buf) < n:
-            chunk = os.read(sock_fd, n - len(buf))
+            chunk = os.read(cmd_fd, n - len(buf))
             if not chunk:
                 raise EOFError
             buf += chunk
@@ -291,7 +317,7 @@ def _child(sock_fd: int, mem_fd: int) -> int:
     def reply_error(exc: BaseException) -> None:
         attrs = {k: v for k, v in vars(exc).items() if isinstance(v, (str, int, float, type(None)))}
         msg = pickle.dumps({"cls": type(exc).__name__, "msg": str(exc), "attrs": attrs})
-        os.write(sock_fd, _ERR + len(msg).to_bytes(8, "little") + msg)
+        os.write(rep_fd, _ERR + len(msg).to_bytes(8, "little") + msg)
 
     block = None
     try:
@@ -323,10 +349,10 @@ def _child(sock_fd: int, mem_fd: int) -> int:
             concat([vals[s] for s in out_slots], out=out)
 
         publish()
-        os.write(sock_fd, _OK)
+        os.write(rep_fd, _OK)
         read, write = os.read, os.write
         while True:
-            cmd = read(sock_fd, 1)
+            cmd = read(cmd_fd, 1)
             try:
                 if cmd == _ADV or cmd == _IO_ADV:
                     t, H = shm[0], shm[1]
@@ -349,7 +375,7 @@ def _child(sock_fd: int, mem_fd: int) -> int:
             except BaseException as exc:  # noqa: BLE001 - sent to the master
                 reply_error(exc)
                 continue
-            write(sock_fd, _OK)
+            write(rep_fd, _OK)
     except (EOFError, BrokenPipeError, ConnectionResetError):
         pass
     finally:
@@ -359,4 +385,4 @@ def _child(sock_fd: int, mem_fd: int) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(_child(int(sys.argv[1]), int(sys.argv[2])))
+    sys.exit(_child(int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])))
