@@ -289,7 +289,7 @@ class Master:
     def run(self, t_end: float, *, t0: float = 0.0, recorder: Recorder | None = None,
             record_every: int = 1, progress: Callable[[float], None] | None = None,
             diverge_bound: float = 1e6, check_every: int = 100,
-            flush_interval: float = 1.0) -> RunStats:
+            flush_interval: float = 0.5) -> RunStats:
         """Run from t0 to t_end (rounded to the step grid). Always closes the blocks and the
         recorder; a diverged loop is reported in the returned stats, not raised.
 
@@ -351,8 +351,8 @@ class Master:
                     np.concatenate(rec_get(vals), out=rows[i])
                     recorder.n = i = i + 1
                     if i == rec_n or clock() >= next_flush:
+                        next_flush = clock() + flush_interval  # from the send's start: no drift
                         recorder.flush()
-                        next_flush = clock() + flush_interval
                 if k >= next_check or k == n_steps:
                     self._check(t, check_slots, diverge_bound)
                     next_check = k + check_every

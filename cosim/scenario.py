@@ -85,7 +85,7 @@ class LoggingSpec:
     file: str | None = None
     every: int = 1
     chunk_rows: int | None = None  # rows per chunk sent to Rerun; None: from the run's length
-    flush_interval: float = 1.0    # s of wall time at most between two sends to Rerun
+    flush_interval: float = 0.5    # s of wall time at most between two sends to Rerun
     q: str | None = None
     q_d: str | None = None
     tau: str | None = None

@@ -1,27 +1,41 @@
 """Faults of FMUs and of the process: the fault-injection FMU of tests/fmus/fault (FMI 2.0 and 3.0)
-that returns Error or Discard, writes NaN, segfaults, aborts, exits or hangs at t = 0.5 s; what a
-run reports for each, in process and isolated in a child process; and what signals and kill -9
-leave behind."""
+returns Error or Discard, writes NaN, segfaults, aborts, exits or hangs at t = 0.5 s; what a run
+reports for each, in process and isolated in a child process (``isolate = true``); and what
+SIGINT, SIGTERM and kill -9 leave behind. Runs that kill their process run in subprocesses, started
+together so that their start-up overlaps."""
 
 from __future__ import annotations
 
 import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import cosim
+from cosim.cli import main
+from cosim.log import read_scalars
 from conftest import FAULTS
 
-VERSIONS = pytest.mark.parametrize("fmi_version", [2, 3], ids=["fmi2", "fmi3"])
+# A log cut short by a kill has no footer; Rerun's reader says so, and reads it.
+pytestmark = pytest.mark.filterwarnings("ignore:RRD file has no footer")
+
+ROOT = Path(__file__).parent.parent
+SCEN = ROOT / "scenarios" / "slotine_li_2link.toml"
+VERSIONS = pytest.mark.parametrize("v", [2, 3], ids=["fmi2", "fmi3"])
+X = "/plant/x/1"  # the entity of the fault FMU's output x
 
 
-def scenario(tmp_path: Path, fmu: Path, *, fault: str = "none", t_end: float = 1.0,
-             step: float = 1e-3, extra: str = "", plant: str = "") -> Path:
-    """A one-block scenario: the fault FMU as 'plant', u = 0."""
-    p = tmp_path / "fault.toml"
-    p.write_text(f"""{extra}
+def scenario(path: Path, fmu: Path, *, fault: str = "none", t_end: float = 1.0,
+             step: float = 1e-3, plant: str = "", logging: str = "") -> Path:
+    """A one-block scenario: the fault FMU as 'plant', u = 0, logged to ``path.parent/out``."""
+    path.write_text(f"""
 [simulation]
 t_end = {t_end}
 step = {step}
@@ -31,16 +45,290 @@ fmu = "{fmu}"
 inputs = {{ u = 0.0 }}
 params = {{ fault = {FAULTS[fault]} }}
 {plant}
+
+[logging]
+dir = "{path.parent / 'out'}"
+{logging}
 """)
-    return p
+    return path
+
+
+def rrd(tmp: Path) -> Path:
+    files = sorted(f for f in (tmp / "out").glob("*.rrd") if not f.name.endswith(".backup.rrd"))
+    assert len(files) == 1, files
+    return files[0]
+
+
+def verify(path: Path) -> None:
+    cmd = [shutil.which("rerun")] if shutil.which("rerun") else [sys.executable, "-m", "rerun"]
+    p = subprocess.run(cmd + ["rrd", "verify", str(path)], capture_output=True, text=True,
+                       env=dict(os.environ, CI="1"), timeout=60)
+    assert p.returncode == 0, p.stdout + p.stderr
+
+
+def last_sample(path: Path) -> float:
+    t, x = read_scalars(path, X)
+    assert len(t) and np.all(np.diff(t) > 0)
+    w = 2 * math.pi  # the data are the oscillator's, not garbage
+    ok = np.isfinite(x)
+    np.testing.assert_allclose(x[ok], np.cos(w * t[ok]), atol=1e-9)
+    return float(t[-1])
+
+
+def spawn(args: list[str], tmp: Path, **kw) -> subprocess.Popen:
+    """``cosim`` (or ``python args``) in a subprocess, with its temporary folder in tmp/tmp."""
+    (tmp / "tmp").mkdir(exist_ok=True)
+    env = dict(os.environ, CI="1", TMPDIR=str(tmp / "tmp"),
+               PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    cmd = args if args[0] == "-c" else ["-m", "cosim.cli", *args]
+    return subprocess.Popen([sys.executable, *cmd], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kw)
+
+
+@pytest.fixture
+def dirs(tmp_path):
+    """A fresh folder per case: dirs("name") -> tmp_path/name."""
+    def make(name: str) -> Path:
+        d = tmp_path / name
+        d.mkdir()
+        return d
+    return make
+
+
+# ---------------------------------------------------------------------------------------------
+# the FMU itself
 
 
 @VERSIONS
-def test_fault_fmu_without_fault_is_a_harmonic_oscillator(tmp_path, fault_fmus, fmi_version):
+def test_fault_fmu_without_fault_is_a_harmonic_oscillator(tmp_path, fault_fmus, v):
     """x = cos(2 pi t), v = -2 pi sin(2 pi t), a = -(2 pi)^2 x with x0 = 1, v0 = 0, u = 0."""
-    res = cosim.run(scenario(tmp_path, fault_fmus[fmi_version]), log=False)
+    res = cosim.run(scenario(tmp_path / "s.toml", fault_fmus[v]), log=False)
     assert res.status == "completed" and res.time[-1] == pytest.approx(1.0)
     w = 2 * math.pi
     np.testing.assert_allclose(res["plant.x"][:, 0], np.cos(w * res.time), atol=1e-9)
     np.testing.assert_allclose(res["plant.v"][:, 0], -w * np.sin(w * res.time), atol=1e-8)
     np.testing.assert_allclose(res["plant.a"][:, 0], -w * w * res["plant.x"][:, 0], atol=1e-9)
+
+
+# ---------------------------------------------------------------------------------------------
+# faults that the process survives: in process and isolated
+
+
+@VERSIONS
+@pytest.mark.parametrize("isolate", [False, True], ids=["in-process", "isolated"])
+@pytest.mark.parametrize("fault", ["error", "discard"])
+def test_error_status_ends_the_run_naming_block_function_status_and_time(
+        dirs, fault_fmus, capsys, v, fault, isolate):
+    d = dirs("case")
+    s = scenario(d / "s.toml", fault_fmus[v], fault=fault, plant=f"isolate = {str(isolate).lower()}")
+    assert main(["run", str(s), "-q"]) == 1
+    err = capsys.readouterr().err
+    line = next(ln for ln in err.splitlines() if ln.startswith("error:"))
+    assert f"block 'plant'" in line and f"fmi{v}DoStep" in line and "t = 0.5 s" in line
+    # Discard may be retaken with substeps first; then the message still names the status
+    assert f"fmi{v}{fault.capitalize()}" in line or fault in line.lower(), line
+    assert "Traceback" not in err
+    verify(rrd(d))
+    assert last_sample(rrd(d)) >= 0.49
+
+
+@VERSIONS
+def test_nan_output_is_a_diverged_result_with_its_time(dirs, fault_fmus, capsys, v):
+    d = dirs("case")
+    s = scenario(d / "s.toml", fault_fmus[v], fault="nan")
+    assert main(["run", str(s), "-q"]) == 0
+    assert main(["run", str(s), "-q", "--strict", "--no-log"]) == 1
+    out = capsys.readouterr().out
+    assert "DIVERGED: diverged at t = 0.501 s: plant.x is not finite" in out
+    verify(rrd(d))
+    assert last_sample(rrd(d)) >= 0.49
+
+
+@VERSIONS
+@pytest.mark.parametrize("fault,how", [("segfault", "signal 11"), ("abort", "signal 6"),
+                                       ("exit", "exit code 3")])
+def test_isolated_crash_is_reported_and_the_master_survives(dirs, fault_fmus, capsys, v, fault, how):
+    d = dirs("case")
+    s = scenario(d / "s.toml", fault_fmus[v], fault=fault, plant="isolate = true")
+    assert main(["run", str(s), "-q"]) == 1
+    err = capsys.readouterr().err
+    assert f"error: block 'plant' crashed ({how}) in fmi{v}DoStep at t = 0.5 s" in err
+    verify(rrd(d))
+    assert last_sample(rrd(d)) >= 0.49
+
+
+@VERSIONS
+def test_isolated_hang_times_out_and_the_master_survives(dirs, fault_fmus, capsys, v):
+    d = dirs("case")
+    s = scenario(d / "s.toml", fault_fmus[v], fault="hang", plant="timeout_s = 0.5")
+    t0 = time.monotonic()
+    assert main(["run", str(s), "-q", "--isolate"]) == 1
+    assert time.monotonic() - t0 < 10
+    err = capsys.readouterr().err
+    assert f"error: block 'plant' did not return from fmi{v}DoStep within 0.5 s at t = 0.5 s" in err
+    verify(rrd(d))
+    assert last_sample(rrd(d)) >= 0.49
+
+
+def test_isolated_runs_give_the_same_numbers_as_in_process():
+    """The closed loop of Slotine & Li with the arm FMU out of process: every signal equal,
+    bit for bit (the same FMI calls in the same order, values through shared memory)."""
+    ref = cosim.run(SCEN, t_end=0.3, log=False)
+    iso = cosim.run(SCEN, t_end=0.3, log=False, isolate=True)
+    assert iso.components["robot"] == ref.components["robot"]
+    np.testing.assert_array_equal(iso.time, ref.time)
+    np.testing.assert_array_equal(iso.data, ref.data)
+
+
+def test_isolated_feedthrough_output_follows_its_input(tmp_path, fault_fmus):
+    """a = -omega^2 x + u is direct feedthrough: the second round trip per step (io) carries it."""
+    for v in (2, 3):
+        s = scenario(tmp_path / "s.toml", fault_fmus[v], t_end=0.2)
+        s.write_text(s.read_text().replace("u = 0.0", "u = 0.25"))
+        ref = cosim.run(s, log=False)
+        iso = cosim.run(s, log=False, isolate=True)
+        np.testing.assert_array_equal(iso.data, ref.data)
+        np.testing.assert_allclose(ref["plant.a"][:, 0], -(2 * math.pi) ** 2 * ref["plant.x"][:, 0] + 0.25,
+                                   atol=1e-9)
+
+
+@pytest.mark.parametrize("field,value,needle", [
+    ("components.plant.isolate", "1", "expected true or false"),
+    ("components.plant.timeout_s", "0", "expected seconds"),
+    ("components.plant.timeout_s", "nan", "expected seconds"),
+    ("logging.flush_interval", "-1", "flush_interval must be"),
+    ("logging.flush_interval", "inf", "logging.flush_interval"),
+])
+def test_bad_isolation_and_flush_fields_are_refused(tmp_path, fault_fmus, capsys, field, value, needle):
+    s = scenario(tmp_path / "s.toml", fault_fmus[2])
+    assert main(["run", str(s), "-q", "--set", f"{field}={value}"]) == 2
+    err = capsys.readouterr().err
+    assert field in err and needle in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_isolate_is_for_fmus_only(tmp_path, capsys):
+    assert main(["check", str(SCEN), "--set", "controller.isolate=true"]) == 2
+    assert "controller.isolate: 'isolate' applies to FMUs only" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------
+# faults that end the process: subprocesses
+
+
+def test_in_process_crash_ends_the_process_and_the_log_is_readable_up_to_it(dirs, fault_fmus):
+    """Without isolation a segfault, an abort or an exit takes the process with it; what was sent
+    is in the file (sent every 50 rows here: the run is far shorter than the wall-time bound),
+    readable by Rerun's reader, and `rerun rrd migrate` adds the footer `rerun rrd verify` wants."""
+    cases = {}
+    for v in (2, 3):
+        for fault, code in (("segfault", -11), ("abort", -6), ("exit", 3)):
+            d = dirs(f"{fault}{v}")
+            s = scenario(d / "s.toml", fault_fmus[v], fault=fault, logging="chunk_rows = 50")
+            cases[(v, fault)] = (d, code, spawn(["run", str(s), "-q"], d))
+    for (v, fault), (d, code, p) in cases.items():
+        p.communicate(timeout=60)
+        assert p.returncode == code, (v, fault, p.returncode)
+        assert last_sample(rrd(d)) >= 0.49
+    f = rrd(cases[(2, "segfault")][0])
+    subprocess.run([sys.executable, "-m", "rerun", "rrd", "migrate", str(f)],
+                   capture_output=True, env=dict(os.environ, CI="1"), timeout=60, check=True)
+    verify(f)
+
+
+def test_ctrl_c_stops_an_fmu_that_hangs_in_process(dirs, fault_fmus):
+    """SIGINT while the main thread is blocked in the FMU's doStep: the watchdog flushes and
+    closes the log, says where the run was, and the process exits 130."""
+    procs = {}
+    for v in (2, 3):
+        d = dirs(f"hang{v}")
+        s = scenario(d / "s.toml", fault_fmus[v], fault="hang", logging="chunk_rows = 50")
+        procs[v] = (d, spawn(["run", str(s), "-q"], d))
+    for v, (d, p) in procs.items():
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:  # until the row at t = 0.5 s is in the file
+            files = list((d / "out").glob("*.rrd"))
+            if files and len(read_scalars(files[0], X)[0]) >= 500:
+                break
+            time.sleep(0.1)
+        p.send_signal(signal.SIGINT)
+    for v, (d, p) in procs.items():
+        _, err = p.communicate(timeout=30)
+        assert p.returncode == 130, err
+        assert f"interrupted by SIGINT while block 'plant' was in fmi{v}DoStep at t = 0.5 s" in err
+        verify(rrd(d))
+        assert last_sample(rrd(d)) >= 0.49
+
+
+KILL_DRIVER = """
+import sys, time, cosim
+marks = open(sys.argv[2], "w", buffering=1)
+def progress(t):
+    marks.write(f"{t} {time.monotonic()}\\n")
+cosim.run(sys.argv[1], progress=progress, keep=False)
+"""
+
+
+def progress_marks(path: Path) -> np.ndarray:
+    """(sim time, wall time) of each progress call of the KILL_DRIVER so far."""
+    lines = path.read_text().splitlines() if path.exists() else []
+    return np.array([[float(x) for x in ln.split()] for ln in lines if len(ln.split()) == 2]
+                    ).reshape(-1, 2)
+
+
+def test_signals_and_kill_on_a_long_logged_run(dirs, fault_fmus):
+    """A run of an hour of simulated time, logged with chunks too long to ever fill (the wall
+    time alone bounds the sends): SIGINT and SIGTERM stop it with a verified log and exit
+    130 / 143; kill -9 after a few seconds of running leaves a log whose data end at most one
+    second of wall time before the kill; the next start removes the killed run's temporary
+    folder and names its log."""
+    runs = {}
+    for name in ("INT", "TERM", "KILL"):
+        d = dirs(name)
+        s = scenario(d / "s.toml", fault_fmus[2], t_end=3600.0, logging="chunk_rows = 1000000")
+        args = ["-c", KILL_DRIVER, str(s), str(d / "marks")] if name == "KILL" else ["run", str(s), "-q"]
+        runs[name] = (d, spawn(args, d))
+
+    def running(name: str) -> bool:
+        d, p = runs[name]
+        assert p.poll() is None, p.communicate()
+        if name == "KILL":
+            m = progress_marks(d / "marks")
+            return len(m) > 1 and m[-1, 1] - m[0, 1] > 3.0
+        return bool(list((d / "out").glob("*.rrd")))
+
+    deadline = time.monotonic() + 60
+    while not all(running(n) for n in runs) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    for name, (d, p) in runs.items():
+        p.send_signal(getattr(signal, f"SIG{name}"))
+    w_kill = time.monotonic()
+    for name, code in (("INT", 130), ("TERM", 143)):
+        d, p = runs[name]
+        _, err = p.communicate(timeout=30)
+        assert p.returncode == code, err
+        assert f"interrupted by SIG{name} at t = " in err and "the log was flushed and closed" in err
+        verify(rrd(d))
+        assert last_sample(rrd(d)) > 0.5, err
+        assert not list((d / "tmp").iterdir())  # its temporary folder went at exit
+
+    d, p = runs["KILL"]
+    p.communicate(timeout=30)
+    assert p.returncode == -9
+    marks = progress_marks(d / "marks")
+    sim, wall = marks[:, 0], marks[:, 1]
+    rtf = (sim[-1] - sim[0]) / (wall[-1] - wall[0])
+    assert w_kill - wall[-1] < 0.2 and rtf > 1  # the progress marks reach the kill
+    t_read = last_sample(rrd(d))
+    lost = (sim[-1] - t_read) / rtf + (w_kill - wall[-1])
+    assert 0 <= lost <= 1.0, (lost, rtf)
+    left = list((d / "tmp").iterdir())
+    assert [f.name.startswith("cosim-run-") for f in left] == [True]
+
+    # the next start (any run, even a short one) removes it and names the unclosed log
+    s = scenario(d / "next.toml", fault_fmus[2], t_end=0.01, logging="enabled = false")
+    p = spawn(["run", str(s), "-q"], d)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 0, err
+    assert not list((d / "tmp").iterdir())
+    assert f"a previous run ended without closing its log {rrd(d)}" in err
