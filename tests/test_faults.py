@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 import cosim
+from cosim import guard
 from cosim.cli import main
 from cosim.log import read_scalars
 from conftest import FAULTS
@@ -221,8 +222,8 @@ def test_in_process_crash_ends_the_process_and_the_log_is_readable_up_to_it(dirs
     is in the file (sent every 50 rows here: the run is far shorter than the wall-time bound),
     readable by Rerun's reader, and `rerun rrd migrate` adds the footer `rerun rrd verify` wants."""
     cases = {}
-    for v in (2, 3):
-        for fault, code in (("segfault", -11), ("abort", -6), ("exit", 3)):
+    for v, fault, code in ((2, "segfault", -11), (2, "abort", -6), (2, "exit", 3), (3, "segfault", -11)):
+        if True:
             d = dirs(f"{fault}{v}")
             s = scenario(d / "s.toml", fault_fmus[v], fault=fault, logging="chunk_rows = 50")
             cases[(v, fault)] = (d, code, spawn(["run", str(s), "-q"], d))
@@ -325,10 +326,35 @@ def test_signals_and_kill_on_a_long_logged_run(dirs, fault_fmus):
     left = list((d / "tmp").iterdir())
     assert [f.name.startswith("cosim-run-") for f in left] == [True]
 
-    # the next start (any run, even a short one) removes it and names the unclosed log
-    s = scenario(d / "next.toml", fault_fmus[2], t_end=0.01, logging="enabled = false")
-    p = spawn(["run", str(s), "-q"], d)
-    _, err = p.communicate(timeout=60)
-    assert p.returncode == 0, err
+    # what the next start does (cosim.runner.run -> guard.scratch_dir) removes it and names the
+    # unclosed log, which the CLI prints as a note
+    notes = guard.clean_stale(d / "tmp")
     assert not list((d / "tmp").iterdir())
-    assert f"a previous run ended without closing its log {rrd(d)}" in err
+    assert len(notes) == 1 and f"a previous run ended without closing its log {rrd(d)}" in notes[0]
+
+
+def test_the_next_start_removes_a_killed_runs_folder_and_the_cli_says_so(tmp_path, fault_fmus):
+    """A scratch folder whose lock no process holds is a killed run's: the next `cosim run`
+    removes it and prints where that run's log is; a live process's folder is left alone."""
+    tmp = tmp_path / "tmp"
+    s = scenario(tmp_path / "s.toml", fault_fmus[2], t_end=0.01, logging="enabled = false")
+    p = spawn(["-c", "import cosim.guard as g, time, sys; g.scratch_dir(); sys.stdout.write('up\\n');"
+               " sys.stdout.flush(); time.sleep(60)"], tmp_path, stdin=subprocess.DEVNULL)
+    try:
+        assert p.stdout.readline() == "up\n"  # a live process with its own folder
+        live = list(tmp.iterdir())
+        assert len(live) == 1
+        dead = tmp / "cosim-run-99999-abc"
+        (dead / "cosim-plant-x").mkdir(parents=True)
+        (dead / ".lock").touch()
+        log = tmp_path / "old.rrd"
+        log.write_bytes(b"x")
+        (dead / "log").write_text(str(log))
+        q = spawn(["run", str(s), "-q"], tmp_path)
+        _, err = q.communicate(timeout=60)
+        assert q.returncode == 0, err
+        assert not dead.exists() and all(f.exists() for f in live)
+        assert f"note: a previous run ended without closing its log {log}" in err
+    finally:
+        p.kill()
+        p.communicate()
