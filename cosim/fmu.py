@@ -368,6 +368,7 @@ class FMUBlock(Block):
             return get
 
         self.refresh = getter(self.state_outputs, names[0])  # type: ignore[method-assign]
+        self.refresh.fmi_call = (block, names[0])  # for the watchdog's message (cosim.guard)
         get_ft = getter(self.feedthrough_outputs, names[0])
         has_ft = bool(self.feedthrough_outputs)
 
@@ -387,6 +388,7 @@ class FMUBlock(Block):
                 if has_ft:
                     get_ft(t)
         self.io = io  # type: ignore[method-assign]
+        io.fmi_call = (block, names[1] if nvr_in else names[0])
 
         if v2:
             def advance(t, H):
@@ -410,6 +412,7 @@ class FMUBlock(Block):
                                        "(terminateSimulation = true)", block=block, function=names[2], time=t)
                     fail(names[2], st, t)
         self.advance = advance  # type: ignore[method-assign]
+        advance.fmi_call = (block, names[2])
 
     def refresh(self, t: float) -> None:  # replaced per instance by _bind_fast_calls
         raise FMUError("the FMU is not started", block=self.name, function="refresh")

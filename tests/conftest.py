@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from fault_modes import FAULT_DIR
+
 os.environ.setdefault("CI", "1")  # Rerun's CLI and viewer collect no analytics under CI
 
 
@@ -22,3 +24,11 @@ def fmu_cache(tmp_path_factory) -> Path:
         os.environ.pop("COSIM_FMU_CACHE", None)
     else:
         os.environ["COSIM_FMU_CACHE"] = old
+
+
+@pytest.fixture(scope="session")
+def fault_fmus(fmu_cache) -> dict[int, Path]:
+    """The fault-injection FMU built from tests/fmus/fault as FMI 2.0 and 3.0, once per session
+    (the fault mode is a parameter: ``params = { fault = FAULTS["segfault"] }``)."""
+    from cosim.fmu_build import build
+    return {v: build("fault", fmi_version=v, source_dir=FAULT_DIR) for v in (2, 3)}

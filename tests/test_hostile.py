@@ -327,7 +327,7 @@ CASES = [
          needles=("command line (--set)", "controller.params.K_D", "nested"), from_cli=True),
     Case("cli-set-deep-path", None, args=["--set", ".".join(["a"] * 100) + "=1"], needles=("command line (--set)", "nested"), from_cli=True),
     Case("cli-set-bad-gain", None, args=["--set", "controller.params.Lambda=[1.0, 2.0, 3.0]"],
-         needles=("command line (--set)", "controller.params.Lambda", "2 x 2"), from_cli=True),
+         needles=("command line (--set)", "controller.params.Lambda", "has 2 joints"), from_cli=True),
     Case("cli-set-step", None, args=["--set", "simulation.step=-1"], needles=("command line (--set)", "simulation.step"), from_cli=True),
     Case("cli-set-unknown-key", None, args=["--set", "colour=red"], needles=("command line (--set)", "colour", "unknown key"), from_cli=True),
     Case("cli-set-name", None, args=["--set", "scenario.name=../../x"], needles=("command line (--set)", "scenario.name"), from_cli=True),
