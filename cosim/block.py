@@ -126,6 +126,23 @@ class Block:
     def close(self) -> None:
         pass
 
+    def finish_start(self, t0: float) -> None:
+        """Optional: called once after every block started, in the order of a step, when the
+        connected inputs at t0 can be read (``io`` semantics). A block that takes its inputs
+        during initialisation (an FMU in initialization mode) overrides it."""
+
+    # -- state, for retaking a rejected step --
+    def rollback_refusal(self) -> str | None:
+        """None when :meth:`get_state`/:meth:`set_state` work, else why not (for messages)."""
+        return f"{type(self).__name__} does not implement get_state and set_state"
+
+    def get_state(self) -> Any:
+        """Everything the block needs to take its next step again from here."""
+        raise NotImplementedError
+
+    def set_state(self, state: Any) -> None:
+        raise NotImplementedError
+
     def needs_io(self) -> bool:
         """False when ``io`` would do nothing (asked by the master after ``start``)."""
         return True
@@ -281,6 +298,25 @@ class PythonBlock(Block):
 
     def needs_io(self) -> bool:
         return bool(self.inputs) or self._has_ft
+
+    def finish_start(self, t0: float) -> None:
+        """The outputs at t0 computed with the connected inputs at t0 (as an FMU computes them in
+        initialization mode), not with zeros: at t0 there is no held input yet."""
+        if self.inputs:
+            self.u = self._get_u(self._vals)
+            self._vals[self._out_slice] = self.output(t0, self.x, self.u)
+
+    def rollback_refusal(self) -> str | None:
+        return None
+
+    def get_state(self) -> Any:
+        """The explicit state x (a copy), the held inputs and the position in a batch of outputs;
+        a subclass that keeps other state between steps must extend this."""
+        return (self.x.copy(), self.u, self._i, self._rows, self._row_t)
+
+    def set_state(self, state: Any) -> None:
+        x, self.u, self._i, self._rows, self._row_t = state
+        self.x = x.copy()
 
     def needs_advance(self) -> bool:
         return bool(self._has_x)

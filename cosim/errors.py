@@ -67,6 +67,16 @@ class FMUError(CosimError, RuntimeError):
         super().__init__(f"{' '.join(parts)}: {message}" if parts else message)
 
 
+class StepRejected(FMUError):
+    """A block refused a communication step (fmi2Discard / fmi3Discard, or an FMI 3.0 early return)
+    at ``time`` for the step ``step``. The master retakes the step with substeps when every block
+    can roll back; otherwise it reports this error (exit 1)."""
+
+    def __init__(self, message: str, *, step: float, **kw):
+        self.step = step
+        super().__init__(message, **kw)
+
+
 class FMUFileError(FMUError, UserError):
     """An FMU path that is missing, not an FMU, or an archive with unsafe entries (CLI exit 2)."""
 

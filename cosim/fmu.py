@@ -27,14 +27,26 @@ from typing import Any
 import numpy as np
 
 from .block import Block, Port
-from .errors import FMUError, FMUFileError, ScenarioError
+from .errors import FMUError, FMUFileError, ScenarioError, StepRejected
 
 _STATUS2 = {0: "fmi2OK", 1: "fmi2Warning", 2: "fmi2Discard", 3: "fmi2Error", 4: "fmi2Fatal", 5: "fmi2Pending"}
 _STATUS3 = {0: "fmi3OK", 1: "fmi3Warning", 2: "fmi3Discard", 3: "fmi3Error", 4: "fmi3Fatal"}
+_HEALTH = {2: "discard", 3: "error", 4: "fatal"}   # what a status leaves the instance able to do
 _INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
-_REAL_TYPES = ("Real", "Float64")     # port types: what the fast path gets and sets
+_REAL_TYPES = ("Real", "Float64")     # the fast path's type
 _INT_TYPES = ("Integer", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64", "UInt64",
               "Enumeration")
+# Port types other than Real: the FMI get/set function family and the C type of its values. Their
+# values are converted at the port: to float on the way out, and on the way in rounded to the
+# nearest integer (integers) or compared with 0 (Boolean: any non-zero value is true).
+_API2 = {"Real": ("Real", ctypes.c_double), "Integer": ("Integer", ctypes.c_int32),
+         "Enumeration": ("Integer", ctypes.c_int32), "Boolean": ("Boolean", ctypes.c_int)}
+_API3 = {"Float64": ("Float64", ctypes.c_double), "Float32": ("Float32", ctypes.c_float),
+         "Int8": ("Int8", ctypes.c_int8), "UInt8": ("UInt8", ctypes.c_uint8),
+         "Int16": ("Int16", ctypes.c_int16), "UInt16": ("UInt16", ctypes.c_uint16),
+         "Int32": ("Int32", ctypes.c_int32), "UInt32": ("UInt32", ctypes.c_uint32),
+         "Int64": ("Int64", ctypes.c_int64), "UInt64": ("UInt64", ctypes.c_uint64),
+         "Enumeration": ("Int64", ctypes.c_int64), "Boolean": ("Boolean", ctypes.c_bool)}
 
 
 def check_archive(path: Path) -> None:
@@ -53,6 +65,27 @@ def check_archive(path: Path) -> None:
             raise FMUFileError(f"{path}: not an FMU: the archive has no modelDescription.xml")
 
 
+def read_description(path: Path):
+    """The FMU's model description (fmpy), after the archive checks."""
+    import fmpy
+    check_archive(path)
+    try:
+        return fmpy.read_model_description(str(path), validate=False)
+    except Exception as exc:  # fmpy raises plain exceptions for broken XML
+        raise FMUFileError(f"{path}: cannot read modelDescription.xml: {exc}") from None
+
+
+def default_experiment(path: str | Path) -> dict[str, float]:
+    """The FMU's DefaultExperiment as {"t_start", "t_end", "step"} (only the attributes it gives)."""
+    de = read_description(Path(path)).defaultExperiment
+    out: dict[str, float] = {}
+    for key, attr in (("t_start", "startTime"), ("t_end", "stopTime"), ("step", "stepSize")):
+        v = getattr(de, attr, None) if de is not None else None
+        if v is not None:
+            out[key] = float(v)
+    return out
+
+
 def _unit(v) -> str:
     if getattr(v, "unit", None):
         return v.unit
@@ -60,12 +93,17 @@ def _unit(v) -> str:
     return getattr(dt, "unit", None) or ""
 
 
+def _variable_size(v) -> bool:
+    return any(d.start is None for d in (getattr(v, "dimensions", None) or []))
+
+
 def _size(v) -> int:
-    dims = getattr(v, "dimensions", None) or []
     n = 1
-    for d in dims:
+    for d in getattr(v, "dimensions", None) or []:
         if d.start is None:
-            raise FMUFileError(f"variable '{v.name}' has a variable-size dimension, not supported")
+            ref = d.variable.name if getattr(d, "variable", None) is not None else d.valueReference
+            raise FMUFileError(f"variable '{v.name}' is a variable-size array (its dimension is the "
+                               f"structural parameter '{ref}'); variable-size arrays are not supported")
         n *= int(d.start)
     return n
 
@@ -74,42 +112,79 @@ class FMUBlock(Block):
     """An FMU seen by the master like any other block.
 
     ``params`` maps variable (or port-like vector) names to start values, set before
-    initialisation. ``ports`` optionally groups variables into named ports.
+    initialisation. ``ports`` optionally groups variables into named ports. Inputs of a type other
+    than Real/Float64 (Integer, Boolean, Float32, ...) that nothing connects keep the FMU's start
+    value (:attr:`optional_inputs`); variables that cannot be ports (String, Binary, variable-size
+    arrays) are left out unless a port names them, and then refused by name.
+    ``fmi_call_logger`` is passed to fmpy (every lifecycle call is logged; the per-step calls
+    bypass fmpy and are not).
     """
 
     kind = "fmu"
 
     def __init__(self, name: str, path: str | Path, *, params: dict[str, Any] | None = None,
                  ports: dict[str, list[str]] | None = None, rate: int = 1,
-                 where: str | None = None, file: str | None = None) -> None:
+                 where: str | None = None, file: str | None = None, fmi_call_logger=None) -> None:
         super().__init__(name, rate=rate)
-        import fmpy
-
         self.path = Path(path)
         self._where = where or f"components.{name}"
         self._file = file
-        check_archive(self.path)
-        try:
-            md = fmpy.read_model_description(str(self.path), validate=False)
-        except Exception as exc:  # fmpy raises plain exceptions for broken XML
-            raise FMUFileError(f"{self.path}: cannot read modelDescription.xml: {exc}") from None
-        if md.coSimulation is None:
-            raise FMUFileError(f"{self.path}: the FMU has no Co-Simulation interface "
-                               f"(Model Exchange only is not supported)")
-        self.md = md
-        self.fmi_version = int(md.fmiVersion.split(".")[0])
+        self._call_logger = fmi_call_logger
+        md = read_description(self.path)
+        self.fmi_version = int(md.fmiVersion.split(".")[0]) if md.fmiVersion[:1].isdigit() else 0
         if self.fmi_version not in (2, 3):
             raise FMUFileError(f"{self.path}: FMI {md.fmiVersion} is not supported (2.0 and 3.0 are)")
+        if md.coSimulation is None:
+            if getattr(md, "scheduledExecution", None) is not None:
+                raise FMUFileError(f"{self.path}: the FMU offers Scheduled Execution (FMI 3.0) and no "
+                                   f"Co-Simulation interface; Scheduled Execution is not supported")
+            raise FMUFileError(f"{self.path}: the FMU has no Co-Simulation interface "
+                               f"(Model Exchange only is not supported)")
+        clocks = [v.name for v in md.modelVariables if v.type == "Clock"]
+        if clocks:
+            raise FMUFileError(f"{self.path}: the FMU has clocks (Clock variable '{clocks[0]}'); "
+                               f"clocks (FMI 3.0 synchronous clocks and event mode) are not supported")
+        self.md = md
+        self._api = _API2 if self.fmi_version == 2 else _API3
         self._vars = {v.name: v for v in md.modelVariables}
+        self.ignored: dict[str, str] = {}   # variable -> why no port uses it
         self._build_ports(ports or {})
         self._params = dict(params or {})
         self._check_params()
         self._fmu = None
         self._unzipdir: str | None = None
         self._instantiated = False
+        self._in_init = False       # in initialization mode (between start and finish_start)
+        self._initialized = False   # initialization mode left: Terminate is allowed
+        self._health = "ok"         # "discard", "error" or "fatal" after such a status
+        self._ckpt = None           # the FMU state saved by get_state (one, overwritten)
         self._t = 0.0
 
     # ---------- structure ----------
+    def _port_type(self, port: str, vs: list, cause: str, explicit: bool) -> str | None:
+        """The FMI type shared by a port's variables, or None (with the reason in self.ignored)
+        for an automatic port that cannot be one. An explicit port that cannot be one is refused."""
+        def refuse(why: str):
+            if explicit:
+                raise ScenarioError(why, file=self._file, field=f"{self._where}.ports.{port}")
+            for v in vs:
+                self.ignored[v.name] = why
+            return None
+        types = {v.type for v in vs}
+        if len(types) != 1:
+            return refuse(f"a port groups variables of one type, got {', '.join(sorted(types))}")
+        t = types.pop()
+        if t not in self._api:
+            return refuse(f"{cause} '{vs[0].name}' is of type {t}, which cannot be a port (ports are "
+                          f"numbers: {', '.join(self._api)})")
+        vsize = next((v for v in vs if _variable_size(v)), None)
+        if vsize is not None:
+            try:
+                _size(vsize)
+            except FMUFileError as exc:
+                return refuse(str(exc))
+        return t
+
     def _build_ports(self, explicit: dict[str, list[str]]) -> None:
         groups: dict[str, dict[str, list]] = {"input": defaultdict(list), "output": defaultdict(list)}
         claimed: set[str] = set()
@@ -140,27 +215,36 @@ class FMUBlock(Block):
             else:
                 groups[v.causality][v.name].append((0, v))
         self._port_vars: dict[str, list] = {}
+        self._port_types: dict[str, str] = {}
         ports: dict[str, list[Port]] = {"input": [], "output": []}
         for cause in ("input", "output"):
             for pname, items in groups[cause].items():
-                if not explicit.get(pname):
+                is_explicit = bool(explicit.get(pname))
+                if not is_explicit:
                     items.sort(key=lambda iv: iv[0])
                     idx = [i for i, _ in items]
                     if idx != [0] and idx != list(range(1, len(items) + 1)):
                         raise FMUFileError(f"{self.path}: {cause}s {pname}[...] are not numbered 1..{len(items)}")
                 vs = [v for _, v in items]
-                for v in vs:
-                    if v.type not in _REAL_TYPES:
-                        raise FMUFileError(f"{self.path}: {cause} '{v.name}' is of type {v.type}; "
-                                           f"ports must be Real (FMI 2.0) or Float64 (FMI 3.0)")
+                t = self._port_type(pname, vs, cause, is_explicit)
+                if t is None:
+                    continue
                 units = {_unit(v) for v in vs}
                 size = sum(_size(v) for v in vs)
-                ports[cause].append(Port(pname, size, units.pop() if len(units) == 1 else "",
-                                         vs[0].description or ""))
+                desc = vs[0].description or ""
+                if t not in _REAL_TYPES:
+                    desc = f"{desc} ({t}, as float at the port)" if desc else f"{t}, as float at the port"
+                ports[cause].append(Port(pname, size, units.pop() if len(units) == 1 else "", desc))
                 self._port_vars[f"{cause}:{pname}"] = vs
+                self._port_types[f"{cause}:{pname}"] = t
         self.inputs = tuple(ports["input"])
         self.outputs = tuple(ports["output"])
-        # direct feedthrough from the model structure
+        self.optional_inputs = frozenset(p.name for p in self.inputs
+                                         if self._port_types[f"input:{p.name}"] not in _REAL_TYPES)
+        self._set_feedthrough()
+
+    def _set_feedthrough(self) -> None:
+        """Direct feedthrough from the model structure, over the inputs that are ports."""
         in_of_var = {}
         for p in self.inputs:
             for v in self._port_vars[f"input:{p.name}"]:
@@ -178,6 +262,30 @@ class FMUBlock(Block):
             else:
                 d.update(in_of_var[id(v)] for v in u.dependencies if id(v) in in_of_var)
         self.feedthrough = {p.name: tuple(sorted(dep.get(p.name, ()))) for p in self.outputs}
+
+    def drop_inputs(self, names) -> None:
+        """Called by the master for optional inputs that nothing connects: they keep the FMU's
+        start value and are no longer ports."""
+        names = set(names) & self.optional_inputs
+        if not names:
+            return
+        for n in names:
+            for v in self._port_vars.pop(f"input:{n}"):
+                self.ignored[v.name] = "not connected: keeps its start value"
+            self._port_types.pop(f"input:{n}")
+        self.inputs = tuple(p for p in self.inputs if p.name not in names)
+        self.optional_inputs = self.optional_inputs - names
+        self._set_feedthrough()
+
+    @property
+    def default_experiment(self) -> dict[str, float]:
+        de = self.md.defaultExperiment
+        out = {}
+        for key, attr in (("t_start", "startTime"), ("t_end", "stopTime"), ("step", "stepSize")):
+            v = getattr(de, attr, None) if de is not None else None
+            if v is not None:
+                out[key] = float(v)
+        return out
 
     def _check_params(self) -> None:
         for key, value in self._params.items():
@@ -223,6 +331,7 @@ class FMUBlock(Block):
     # ---------- lifecycle ----------
     def _error(self, exc: Exception, function: str) -> FMUError:
         status = getattr(exc, "status", None)
+        self._health = _HEALTH.get(status, self._health)
         table = _STATUS2 if self.fmi_version == 2 else _STATUS3
         return FMUError(str(exc) or "call failed", block=self.name, function=function,
                         status=table.get(status, str(status)) if status is not None else None, time=self._t)
@@ -254,6 +363,9 @@ class FMUBlock(Block):
                     raise FMUFileError(f"{self.path}: cannot set '{v.name}' of type {t}")
 
     def start(self, t0: float) -> None:
+        """Instantiate, set the start values and enter initialization mode; publish the outputs
+        that depend on no input, as the FMU computes them in initialization mode. The inputs are
+        set, and initialization mode left, by :meth:`finish_start`."""
         import fmpy
         from fmpy.fmi2 import FMU2Slave
         from fmpy.fmi3 import FMU3Slave
@@ -265,9 +377,10 @@ class FMUBlock(Block):
             fmpy.extract(str(self.path), self._unzipdir)
             cls = FMU2Slave if self.fmi_version == 2 else FMU3Slave
             fn = "load binary"
+            kw = {"fmiCallLogger": self._call_logger} if self._call_logger else {}
             fmu = cls(guid=self.md.guid if self.fmi_version == 2 else self.md.instantiationToken,
                       unzipDirectory=self._unzipdir,
-                      modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
+                      modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name, **kw)
             self._fmu = fmu
             fn = "fmi2Instantiate" if self.fmi_version == 2 else "fmi3InstantiateCoSimulation"
             fmu.instantiate()
@@ -279,13 +392,10 @@ class FMUBlock(Block):
                 fmu.setupExperiment(startTime=t0)
                 fn = "fmi2EnterInitializationMode"
                 fmu.enterInitializationMode()
-                fn = "fmi2ExitInitializationMode"
-                fmu.exitInitializationMode()
             else:
                 fn = "fmi3EnterInitializationMode"
                 fmu.enterInitializationMode(startTime=t0)
-                fn = "fmi3ExitInitializationMode"
-                fmu.exitInitializationMode()
+            self._in_init = True
         except FMUError:
             self.close()
             raise
@@ -298,47 +408,103 @@ class FMUBlock(Block):
             raise self._error(exc, fn) from None
         try:
             self._bind_fast_calls()
+            self.refresh(t0)  # the state outputs, computed in initialization mode
+        except BaseException:
+            self.close()
+            raise
+
+    def finish_start(self, t0: float) -> None:
+        """Set the inputs (connected values at t0) in initialization mode, leave it, and publish
+        the outputs at t0, so that they are computed with those inputs."""
+        if not self._in_init:
+            return
+        fn = "fmi2ExitInitializationMode" if self.fmi_version == 2 else "fmi3ExitInitializationMode"
+        try:
+            self.io(t0)
+            self._in_init = False
+            self._fmu.exitInitializationMode()
+            self._initialized = True
+        except FMUError:
+            self.close()
+            raise
+        except Exception as exc:
+            err = self._error(exc, fn)
+            self.close()
+            raise err from None
+        try:
             self.refresh(t0)  # feedthrough outputs are published at the first io()
         except BaseException:
             self.close()
             raise
+
+    # ---------- state, for the master's rollback ----------
+    def rollback_refusal(self) -> str | None:
+        if not self.md.coSimulation.canGetAndSetFMUstate:
+            return "its modelDescription.xml does not declare canGetAndSetFMUstate"
+        return None
+
+    def get_state(self):
+        """Save the FMU state (in the one buffer this block keeps; fmi2GetFMUstate overwrites it)."""
+        fmu = self._fmu
+        fn = "fmi2GetFMUstate" if self.fmi_version == 2 else "fmi3GetFMUState"
+        if self._ckpt is None:
+            self._ckpt = ctypes.c_void_p()
+        try:
+            getattr(fmu, fn)(fmu.component, ctypes.byref(self._ckpt))
+        except Exception as exc:
+            raise self._error(exc, fn) from None
+        return self._ckpt
+
+    def set_state(self, state) -> None:
+        fmu = self._fmu
+        fn = "fmi2SetFMUstate" if self.fmi_version == 2 else "fmi3SetFMUState"
+        try:
+            getattr(fmu, fn)(fmu.component, state)
+        except Exception as exc:
+            raise self._error(exc, fn) from None
+        self._health = "ok"
 
     def _bind_fast_calls(self) -> None:
         """Bind refresh/io/advance as closures over preallocated ctypes buffers.
 
         The FMI functions are called through prototypes taking plain addresses (c_void_p), which
         ctypes converts faster than the typed pointers fmpy declares; the buffers are allocated
-        once, and each port is a slice of one buffer.
+        once, and each port is a slice of one buffer per FMI type (Real ports, the common case,
+        all go through one get and one set call).
         """
         v2 = self.fmi_version == 2
         lib = self._fmu.dll
         P = ctypes.c_void_p
-        names = ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep") if v2 else (
-            "fmi3GetFloat64", "fmi3SetFloat64", "fmi3DoStep")
+        pre = "fmi2" if v2 else "fmi3"
+        real = "Real" if v2 else "Float64"
+        step_name = f"{pre}DoStep"
+        self._protos = []  # keep alive
 
         def proto(fname, *argtypes):
             addr = ctypes.cast(getattr(lib, fname), P).value
-            return ctypes.CFUNCTYPE(ctypes.c_int, *argtypes)(addr)
+            f = ctypes.CFUNCTYPE(ctypes.c_int, *argtypes)(addr)
+            self._protos.append(f)
+            return f
 
+        acc = (P, P, ctypes.c_size_t, P) if v2 else (P, P, ctypes.c_size_t, P, ctypes.c_size_t)
         if v2:
-            get_f = proto(names[0], P, P, ctypes.c_size_t, P)
-            set_f = proto(names[1], P, P, ctypes.c_size_t, P)
-            step_f = proto(names[2], P, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+            step_f = proto(step_name, P, ctypes.c_double, ctypes.c_double, ctypes.c_int)
         else:
-            get_f = proto(names[0], P, P, ctypes.c_size_t, P, ctypes.c_size_t)
-            set_f = proto(names[1], P, P, ctypes.c_size_t, P, ctypes.c_size_t)
-            step_f = proto(names[2], P, ctypes.c_double, ctypes.c_double, ctypes.c_bool, P, P, P, P)
-        self._protos = (get_f, set_f, step_f)  # keep alive
+            step_f = proto(step_name, P, ctypes.c_double, ctypes.c_double, ctypes.c_bool, P, P, P, P)
         c = self._fmu.component
         c = c if isinstance(c, int) else ctypes.cast(c, P).value
         status = _STATUS2 if v2 else _STATUS3
         block = self.name
+        me = self
 
         def fail(function, st, t):
+            me._health = _HEALTH.get(st, me._health)
             raise FMUError("the FMU reported an error (its log messages, if any, are printed above)", block=block,
                            function=function, status=status.get(st, str(st)), time=t)
 
-        def buffers(kind, ports, idx):
+        self._keep = []
+
+        def buffers(kind, ports, idx, ctype):
             vrs, sizes = [], []
             for i in idx:
                 for v in self._port_vars[f"{kind}:{ports[i].name}"]:
@@ -346,51 +512,114 @@ class FMUBlock(Block):
                 sizes.append(ports[i].size)
             total = sum(sizes)
             vr_arr = (ctypes.c_uint32 * max(len(vrs), 1))(*vrs)
-            val_arr = (ctypes.c_double * max(total, 1))()
+            val_arr = (ctype * max(total, 1))()
             np_all = np.ctypeslib.as_array(val_arr)[:total]
             views, k = [], 0
             for n in sizes:
                 views.append(np_all[k:k + n])
                 k += n
-            self._keep = getattr(self, "_keep", []) + [vr_arr, val_arr]
+            self._keep.extend([vr_arr, val_arr])
             return ctypes.addressof(vr_arr), len(vrs), ctypes.addressof(val_arr), total, np_all, views
+
+        def by_api(kind, ports, idx):
+            """{api: [port indices]}, Real first."""
+            out: dict[str, list[int]] = {}
+            for i in idx:
+                out.setdefault(self._api[self._port_types[f"{kind}:{ports[i].name}"]][0], []).append(i)
+            return dict(sorted(out.items(), key=lambda kv: kv[0] != real))
 
         vals = self._vals
 
-        def getter(idx, fname):
-            vr, nvr, val, n, _, views = buffers("output", self.outputs, idx)
+        def getter_of(api, idx):
+            ctype = dict(self._api.values())[api]
+            fname = f"{pre}Get{api}"
+            get_f = proto(fname, *acc)
+            vr, nvr, val, n, _, views = buffers("output", self.outputs, idx, ctype)
             pairs = list(zip([self._out_slots[i] for i in idx], views))
             if not nvr:
-                return lambda t: None
-            if v2:
-                def get(t):
-                    st = get_f(c, vr, nvr, val)
-                    if st > 1:
-                        fail(fname, st, t)
-                    for s, view in pairs:
-                        vals[s] = view.copy()  # a copy: held values must not change under readers
+                return None
+            if api == real:
+                if v2:
+                    def get(t):
+                        st = get_f(c, vr, nvr, val)
+                        if st > 1:
+                            fail(fname, st, t)
+                        for s, view in pairs:
+                            vals[s] = view.copy()  # a copy: held values must not change under readers
+                else:
+                    def get(t):
+                        st = get_f(c, vr, nvr, val, n)
+                        if st > 1:
+                            fail(fname, st, t)
+                        for s, view in pairs:
+                            vals[s] = view.copy()
             else:
                 def get(t):
-                    st = get_f(c, vr, nvr, val, n)
+                    st = get_f(c, vr, nvr, val) if v2 else get_f(c, vr, nvr, val, n)
                     if st > 1:
                         fail(fname, st, t)
                     for s, view in pairs:
-                        vals[s] = view.copy()
+                        vals[s] = view.astype(float)
             return get
 
-        self.refresh = getter(self.state_outputs, names[0])  # type: ignore[method-assign]
-        get_ft = getter(self.feedthrough_outputs, names[0])
+        def getter(idx):
+            gets = [g for api, ix in by_api("output", self.outputs, idx).items()
+                    if (g := getter_of(api, ix)) is not None]
+            if not gets:
+                return lambda t: None
+            if len(gets) == 1:
+                return gets[0]
+            def get_all(t):
+                for g in gets:
+                    g(t)
+            return get_all
+
+        self.refresh = getter(self.state_outputs)  # type: ignore[method-assign]
+        get_ft = getter(self.feedthrough_outputs)
         has_ft = bool(self.feedthrough_outputs)
 
-        vr_in, nvr_in, val_in, n_in, np_in, in_views = buffers("input", self.inputs, range(len(self.inputs)))
-        in_pairs = list(zip(in_views, self._in_slots))
-        if nvr_in:
+        groups = by_api("input", self.inputs, range(len(self.inputs)))
+        real_idx = groups.pop(real, [])
+        set_real = proto(f"{pre}Set{real}", *acc)
+        set_name = f"{pre}Set{real}"
+        vr_in, nvr_in, val_in, n_in, np_in, in_views = buffers("input", self.inputs, real_idx, ctypes.c_double)
+        in_pairs = list(zip(in_views, [self._in_slots[i] for i in real_idx]))
+        others = []
+        for api, ix in groups.items():
+            ctype = dict(self._api.values())[api]
+            fname = f"{pre}Set{api}"
+            f = proto(fname, *acc)
+            vr, nvr, val, n, _, views = buffers("input", self.inputs, ix, ctype)
+            conv = ((lambda x: x != 0) if api == "Boolean" else
+                    (lambda x: x) if api in ("Float32", "Float64", "Real") else np.rint)
+            others.append((f, fname, vr, nvr, val, n, list(zip(views, [self._in_slots[i] for i in ix])), conv))
+
+        def set_others(t):
+            for f, fname, vr, nvr, val, n, pairs, conv in others:
+                for dst, s in pairs:
+                    dst[:] = conv(vals[s])
+                st = f(c, vr, nvr, val) if v2 else f(c, vr, nvr, val, n)
+                if st > 1:
+                    fail(fname, st, t)
+
+        if nvr_in and not others:
             def io(t):
                 for dst, s in in_pairs:
                     dst[:] = vals[s]
-                st = set_f(c, vr_in, nvr_in, val_in) if v2 else set_f(c, vr_in, nvr_in, val_in, n_in)
+                st = set_real(c, vr_in, nvr_in, val_in) if v2 else set_real(c, vr_in, nvr_in, val_in, n_in)
                 if st > 1:
-                    fail(names[1], st, t)
+                    fail(set_name, st, t)
+                if has_ft:
+                    get_ft(t)
+        elif others:
+            def io(t):
+                if nvr_in:
+                    for dst, s in in_pairs:
+                        dst[:] = vals[s]
+                    st = set_real(c, vr_in, nvr_in, val_in) if v2 else set_real(c, vr_in, nvr_in, val_in, n_in)
+                    if st > 1:
+                        fail(set_name, st, t)
+                set_others(t)
                 if has_ft:
                     get_ft(t)
         else:
@@ -399,27 +628,40 @@ class FMUBlock(Block):
                     get_ft(t)
         self.io = io  # type: ignore[method-assign]
 
+        def reject(t, H, st, why):
+            me._t = t
+            if st == 2:
+                me._health = "discard"
+            raise StepRejected(why, block=block, function=step_name, status=status.get(st, str(st)),
+                               time=t, step=H)
+
         if v2:
             def advance(t, H):
                 st = step_f(c, t, H, 1)
                 if st > 1:
+                    if st == 2:
+                        reject(t, H, st, f"the FMU refused the step of {H:g} s")
                     self._t = t
-                    fail(names[2], st, t)
+                    fail(step_name, st, t)
         else:
             flags = [ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool(), ctypes.c_double()]
             self._keep.extend(flags)
             a1, a2, a3, a4 = (ctypes.addressof(x) for x in flags)
-
-            terminate = flags[1]
+            event, terminate, early, last_t = flags
 
             def advance(t, H):
                 st = step_f(c, t, H, True, a1, a2, a3, a4)
-                if st > 1 or terminate.value:
+                if st > 1 or terminate.value or early.value or event.value:
                     self._t = t
-                    if st <= 1:
+                    if st == 2:
+                        reject(t, H, st, f"the FMU refused the step of {H:g} s")
+                    if st > 1:
+                        fail(step_name, st, t)
+                    if terminate.value:
                         raise FMUError("the FMU asked to terminate the simulation "
-                                       "(terminateSimulation = true)", block=block, function=names[2], time=t)
-                    fail(names[2], st, t)
+                                       "(terminateSimulation = true)", block=block, function=step_name, time=t)
+                    reject(t, H, st, f"the FMU returned early at t = {last_t.value:.6g} s "
+                                     f"(earlyReturn = {early.value}, eventHandlingNeeded = {event.value})")
         self.advance = advance  # type: ignore[method-assign]
 
     def refresh(self, t: float) -> None:  # replaced per instance by _bind_fast_calls
@@ -432,24 +674,35 @@ class FMUBlock(Block):
         raise FMUError("the FMU is not started", block=self.name, function="advance")
 
     def close(self) -> None:
+        """End the instance as the standard allows after what it returned: after Error only
+        FreeInstance; after Fatal no call at all (the library stays loaded); otherwise Terminate
+        (once initialized) and FreeInstance."""
         for k in ("refresh", "io", "advance"):
             self.__dict__.pop(k, None)
         fmu, self._fmu = self._fmu, None
-        if fmu is not None:
+        health = self._health
+        if fmu is not None and health != "fatal":
             if self._instantiated:
-                try:
-                    fmu.terminate()
-                except Exception:
-                    pass  # an FMU in error state may refuse to terminate; freeing is what matters
+                if health in ("ok", "discard") and self._ckpt is not None and self._ckpt.value:
+                    try:
+                        (fmu.freeFMUstate if self.fmi_version == 2 else fmu.freeFMUState)(self._ckpt)
+                    except Exception:
+                        pass
+                if health in ("ok", "discard") and self._initialized:
+                    try:
+                        fmu.terminate()
+                    except Exception:
+                        pass  # freeing is what matters
                 try:
                     fmu.freeInstance()
                 except Exception:
                     pass
-            self._instantiated = False
             try:
                 fmu.freeLibrary()
             except Exception:
                 pass
+        self._instantiated = self._initialized = self._in_init = False
+        self._ckpt = None
         if self._unzipdir:
             shutil.rmtree(self._unzipdir, ignore_errors=True)
             self._unzipdir = None

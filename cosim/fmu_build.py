@@ -115,8 +115,12 @@ _CAUSALITIES = {
 }
 _C_CAUSALITY = {"parameter": "CAUS_PARAMETER", "calculatedParameter": "CAUS_CALCULATED_PARAMETER",
                 "input": "CAUS_INPUT", "output": "CAUS_OUTPUT", "local": "CAUS_LOCAL"}
+# type: (C storage, VarType, FMI 2.0 element, FMI 3.0 element); FMI 2.0 has no Float32.
 _TYPES = {"float64": ("double", "VT_FLOAT64", "Real", "Float64"),
-          "int32": ("int32_t", "VT_INT32", "Integer", "Int32")}
+          "int32": ("int32_t", "VT_INT32", "Integer", "Int32"),
+          "float32": ("float", "VT_FLOAT32", None, "Float32"),
+          "bool": ("bool", "VT_BOOL", "Boolean", "Boolean")}
+_DISCRETE = ("int32", "bool")   # types that cannot be continuous
 _VAR_KEYS = {"vr", "causality", "variability", "type", "size", "start", "unit", "min", "max",
              "description", "depends_on"}
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
@@ -263,10 +267,10 @@ def _parse_variable(path: Path, name: str, d: object) -> Variable:
     if vtype not in _TYPES:
         raise fail(f"type must be one of {', '.join(_TYPES)}, got {vtype!r}")
     default_var = _CAUSALITIES[causality][0]
-    if vtype == "int32" and default_var == "continuous":
+    if vtype in _DISCRETE and default_var == "continuous":
         default_var = "discrete"
     variability = d.get("variability", default_var)
-    if variability not in _CAUSALITIES[causality] or (vtype == "int32" and variability == "continuous"):
+    if variability not in _CAUSALITIES[causality] or (vtype in _DISCRETE and variability == "continuous"):
         raise fail(f"variability '{variability}' is not allowed for a {vtype} {causality}")
     size = d.get("size", 1)
     if not isinstance(size, int) or isinstance(size, bool) or size < 1:
@@ -299,8 +303,13 @@ def _replace_start(path: Path, v: Variable, value: object) -> Variable:
     values = list(value) if hasattr(value, "__len__") and not isinstance(value, str) else [value] * v.size
     if len(values) != v.size:
         raise UserError(f"{path}: variable '{v.name}': start has {len(values)} values, size is {v.size}")
-    out: list[float | int] = []
+    out: list[float | int | bool] = []
     for x in values:
+        if v.type == "bool":
+            if not isinstance(x, bool):
+                raise UserError(f"{path}: variable '{v.name}': start {x!r} is not true or false")
+            out.append(x)
+            continue
         if isinstance(x, bool) or not isinstance(x, numbers.Real):
             raise UserError(f"{path}: variable '{v.name}': start {x!r} is not a number")
         if v.type == "int32":
@@ -325,7 +334,9 @@ def _canonical(values: Mapping[str, object] | None) -> str:
 # generated files
 
 
-def _c_literal(x: float | int, vtype: str) -> str:
+def _c_literal(x: float | int | bool, vtype: str) -> str:
+    if vtype == "bool":
+        return "true" if x else "false"
     return str(int(x)) if vtype == "int32" else repr(float(x))
 
 
@@ -369,7 +380,9 @@ def model_vars_header(spec: ModelSpec) -> str:
     return "\n".join(lines)
 
 
-def _num(x: float | int) -> str:
+def _num(x: float | int | bool) -> str:
+    if isinstance(x, bool):
+        return "true" if x else "false"
     return str(x) if isinstance(x, int) else repr(float(x))
 
 
@@ -389,6 +402,9 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: Sequence[
     cs = ET.SubElement(root, "CoSimulation", {
         "modelIdentifier": spec.name,
         "canHandleVariableCommunicationStepSize": "true",
+        # the whole model is ModelVars, time and phase (fmus/common/model_common.c)
+        "canGetAndSetFMUstate": "true",
+        "canSerializeFMUstate": "true",
         **({} if fmi3 else {"canNotUseMemoryManagementFunctions": "true"}),
     })
     if not fmi3 and source_files:
@@ -594,6 +610,11 @@ def build(model: str, *, fmi_version: int = 2, out_dir: Path | None = None,
                             f"{_model_list()} (folders of {FMUS_DIR})")
     source_dir = Path(source_dir)
     spec = load_model(source_dir, name=model, start_values=start_values)
+    if fmi_version == 2:
+        f32 = [v.name for v in spec.variables if _TYPES[v.type][2] is None]
+        if f32:
+            raise UserError(f"{spec.file}: variable '{f32[0]}' is float32, which FMI 2.0 does not "
+                            "have; build this model as FMI 3.0 only")
     extra = dict(extra_headers or {})
     for fname in extra:
         if not re.fullmatch(r"[A-Za-z0-9_]+\.h", fname) or fname in ("model_vars.h", *_COMMON_H):

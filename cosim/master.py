@@ -29,7 +29,9 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .block import Block, Port
-from .errors import AlgebraicLoopError, ConnectionError_, CosimError, DivergedError, RunError, ScenarioError
+from .errors import (AlgebraicLoopError, ConnectionError_, CosimError, DivergedError, FMUError, RunError,
+                     ScenarioError, StepRejected)
+from .results import Event
 
 
 @dataclass(frozen=True)
@@ -153,6 +155,12 @@ class Master:
             b.comm_step = self.h
         self.connections = list(connections)
         self.constants = dict(constants or {})
+        self.events: list[Event] = []
+        used = {(c.dst, c.dst_port) for c in self.connections} | set(self.constants)
+        for b in self.blocks:  # optional inputs nothing connects keep the block's own value
+            unused = {n for n in getattr(b, "optional_inputs", ()) if (b.name, n) not in used}
+            if unused:
+                b.drop_inputs(unused)
         self._check_connections()
         self.order = self._order()
         self._allocate()
@@ -286,9 +294,12 @@ class Master:
     # ---------- running ----------
     def run(self, t_end: float, *, t0: float = 0.0, recorder: Recorder | None = None,
             record_every: int = 1, progress: Callable[[float], None] | None = None,
-            diverge_bound: float = 1e6, check_every: int = 100) -> RunStats:
+            diverge_bound: float = 1e6, check_every: int = 100,
+            on_event: Callable[[Event], None] | None = None) -> RunStats:
         """Run from t0 to t_end (rounded to the step grid). Always closes the blocks and the
-        recorder; a diverged loop is reported in the returned stats, not raised."""
+        recorder; a diverged loop is reported in the returned stats, not raised. Rejected steps
+        are retaken (:meth:`_retake`) and recorded in :attr:`events`, each also passed to
+        ``on_event``."""
         h = self.h
         if not (t_end >= t0):
             raise ScenarioError(f"end time must be >= {t0}, got {t_end}", file=self.file, field="simulation.t_end")
@@ -312,10 +323,18 @@ class Master:
                 recorder.unbounded = np.repeat(free, recorder.sizes)
         errstate = np.errstate(over="ignore", invalid="ignore", divide="ignore")  # divergence is a result
         errstate.__enter__()
+        self.events = []
+        self._on_event = on_event
+        self._ckpt = None
         try:
-            for b in self.blocks:
+            for b in self.order:  # sources first: a block may read its connected inputs at start
                 started.append(b)  # closed even if its start fails halfway
                 b.start(t0)
+            self._finish_start(t0)
+            refusal = next(((b, why) for b in self.blocks if (why := b.rollback_refusal())), None)
+            self._refusal = refusal
+            ckpt_every = self.CHECKPOINT_EVERY
+            next_ckpt = 0 if refusal is None else n_steps + 1
             phases = self._schedule()  # bound after start: FMUs bind their per-step calls then
             P = len(phases)
             phase = phases.__getitem__ if P <= self.MAX_PHASES else self._phase
@@ -330,31 +349,42 @@ class Master:
                               else n_steps + 1)
             next_progress = progress_every
             while True:
-                t = t0 + k * h
-                io_j, adv_j, ref_j = phase(k % P)
-                for f in io_j:
-                    f(t)
-                if recorder is not None and (k % record_every == 0 or k == n_steps):
-                    i = recorder.n
-                    rec_t[i] = t
-                    np.concatenate(rec_get(vals), out=rows[i])
-                    recorder.n = i = i + 1
-                    if i == rec_n:
-                        recorder.flush()
-                if k >= next_check or k == n_steps:
-                    self._check(t, check_slots, diverge_bound)
-                    next_check = k + check_every
-                if k == n_steps:
+                try:
+                    while True:
+                        t = t0 + k * h
+                        io_j, adv_j, ref_j = phase(k % P)
+                        for f in io_j:
+                            f(t)
+                        if recorder is not None and (k % record_every == 0 or k == n_steps):
+                            i = recorder.n
+                            rec_t[i] = t
+                            np.concatenate(rec_get(vals), out=rows[i])
+                            recorder.n = i = i + 1
+                            if i == rec_n:
+                                recorder.flush()
+                        if k >= next_check or k == n_steps:
+                            self._check(t, check_slots, diverge_bound)
+                            next_check = k + check_every
+                            if k >= next_ckpt:  # where a rejected step rolls back to
+                                self._save(k)
+                                next_ckpt = k + ckpt_every
+                        if k == n_steps:
+                            break
+                        for f, H in adv_j:
+                            f(t, H)
+                        k += 1
+                        t1 = t0 + k * h
+                        for f in ref_j:
+                            f(t1)
+                        if k >= next_progress:
+                            progress(t1)  # type: ignore[misc]
+                            next_progress = k + progress_every
                     break
-                for f, H in adv_j:
-                    f(t, H)
-                k += 1
-                t1 = t0 + k * h
-                for f in ref_j:
-                    f(t1)
-                if k >= next_progress:
-                    progress(t1)  # type: ignore[misc]
-                    next_progress = k + progress_every
+                except StepRejected as rej:  # retaken with substeps, or raised with the reason
+                    k = self._retake(rej, k, phase, P, t0)
+                    next_check = k  # checked, and saved for rollback, at the next step
+                    if refusal is None:
+                        next_ckpt = k
             stats.status = "completed"
         except DivergedError as exc:
             stats.status, stats.message = "diverged", self._earliest(recorder, diverge_bound, str(exc))
@@ -392,6 +422,123 @@ class Master:
                 for b in reversed(started):
                     b.close()
         return stats
+
+    # ---------- start and step rejection ----------
+    CHECKPOINT_EVERY = 1000  # steps between saved states (a rejected step replays at most this many)
+    MAX_SUBSTEPS = 64        # a rejected step is retaken as 2, 4, ... up to this many substeps
+
+    def _finish_start(self, t0: float) -> None:
+        """After every block started (and published its state outputs), in the order of a step:
+        blocks that take their inputs during initialisation (FMUs in initialization mode) read
+        them here, and the blocks before them publish their feedthrough outputs at t0, so that
+        the outputs at t0 use the connected values."""
+        pending = [i for i, b in enumerate(self.order) if type(b).finish_start is not Block.finish_start]
+        if not pending:
+            return
+        for b in self.order[:pending[-1] + 1]:
+            if type(b).finish_start is not Block.finish_start:
+                b.finish_start(t0)
+            elif b.feedthrough_outputs and b.needs_io():
+                b.io(t0)
+
+    def _save(self, k: int) -> None:
+        """Save every block's state and the signals, after the io of step k."""
+        self._ckpt = (k, [b.get_state() for b in self.blocks], list(self.vals))
+
+    def _restore(self) -> int:
+        k, states, vals = self._ckpt
+        for b, st in zip(self.blocks, states):
+            b.set_state(st)
+        self.vals[:] = vals
+        return k
+
+    def _event(self, t: float, block: str, kind: str, message: str) -> None:
+        ev = Event(t, block, kind, message)
+        self.events.append(ev)
+        if self._on_event is not None:
+            self._on_event(ev)
+
+    def _retake(self, rej: StepRejected, k: int, phase, P: int, t0: float) -> int:
+        """Step k was refused by a block: roll every block back to the start of the step and take
+        it again as 2, 4, ... substeps (all blocks of rate 1 exchange values at each substep; a
+        slower block takes its own step in as many substeps with its inputs held). Returns k + 1.
+        Without state access, or beyond MAX_SUBSTEPS, raises FMUError naming the block, function,
+        status and time."""
+        h = self.h
+        if self._refusal is not None or self._ckpt is None:
+            b, why = self._refusal or (self.by_name.get(rej.block), "no state was saved")
+            who = "it" if b is not None and b.name == rej.block else f"block '{b.name}'"
+            raise FMUError(f"{rej.args[0].split(': ', 1)[-1]}; the step cannot be retaken with substeps "
+                           f"because {who} cannot roll back to the start of the step ({why})",
+                           block=rej.block, function=rej.function, status=rej.status, time=rej.time) from None
+        c = self._restore()
+        try:
+            self._replay(c, k, phase, P, t0)
+        except StepRejected as again:
+            raise FMUError(f"refused again while replaying from t = {t0 + c * h:.6g} s (a step it took "
+                           "before; the block is not deterministic)", block=again.block,
+                           function=again.function, status=again.status, time=again.time) from None
+        self._save(k)
+        n = 2
+        while True:
+            self._event(rej.time, rej.block or "", "step rejected",
+                        f"{rej.function} returned {rej.status} for a step of {rej.step:g} s "
+                        f"({rej.args[0].split(': ', 1)[-1]}); retaking the step at t = {t0 + k * h:.6g} s "
+                        f"as {n} substeps")
+            try:
+                self._substeps(k, n, phase, P, t0)
+                break
+            except StepRejected as again:
+                if 2 * n > self.MAX_SUBSTEPS:
+                    raise FMUError(f"still refused with {n} substeps of {h / n:g} s (the limit is "
+                                   f"{self.MAX_SUBSTEPS} substeps, Master.MAX_SUBSTEPS)", block=again.block,
+                                   function=again.function, status=again.status, time=again.time) from None
+                self._restore()
+                rej, n = again, 2 * n
+        k += 1
+        for f in phase((k - 1) % P)[2]:
+            f(t0 + k * h)
+        return k
+
+    def _replay(self, c: int, k: int, phase, P: int, t0: float) -> None:
+        """From the state saved after the io of step c, take steps c .. k-1 again (they give the
+        same values: the run is deterministic) and the io of step k; nothing is recorded."""
+        h = self.h
+        for j in range(c, k):
+            io_j, adv_j, ref_j = phase(j % P)
+            t = t0 + j * h
+            if j > c:
+                for f in io_j:
+                    f(t)
+            for f, H in adv_j:
+                f(t, H)
+            for f in ref_j:
+                f(t0 + (j + 1) * h)
+        if k > c:
+            for f in phase(k % P)[0]:
+                f(t0 + k * h)
+
+    def _substeps(self, k: int, n: int, phase, P: int, t0: float) -> None:
+        """Advance step k (after its io) as n substeps."""
+        h = self.h
+        t = t0 + k * h
+        adv_j = phase(k % P)[1]
+        fast = [(f, H) for f, H in adv_j if H == h]
+        slow = [(f, H) for f, H in adv_j if H != h]
+        io1 = [b.io for b in self._io_blocks if b.rate == 1]
+        ref1 = [b.refresh for b in self.blocks if b.rate == 1 and b.state_outputs]
+        dt = h / n
+        for j in range(n):
+            tj = t + j * dt
+            if j:
+                for f in ref1:
+                    f(tj)
+                for f in io1:
+                    f(tj)
+            for f, _ in fast:
+                f(tj, dt)
+            for f, H in slow:
+                f(t + j * H / n, H / n)
 
     MAX_PHASES = 4096
 

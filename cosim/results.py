@@ -12,6 +12,17 @@ from typing import Any
 import numpy as np
 
 
+@dataclass(frozen=True)
+class Event:
+    """Something that happened during a run at simulated ``time``: ``kind`` such as
+    "step rejected", the ``block`` it concerns, and a one-line ``message``."""
+
+    time: float
+    block: str
+    kind: str
+    message: str
+
+
 class MemorySink:
     """Keeps every chunk (for the Python API's result); the CLI does not use it."""
 
@@ -85,7 +96,8 @@ class Result:
 
     ``result.time`` is (N,); ``result["block.port"]`` is (N, size) for every output port;
     ``result.metrics`` holds rms_e, max_e, max_tau (per joint), wall_time and real_time_factor;
-    ``result.status`` is "completed", "diverged" or "failed", with ``result.message``.
+    ``result.status`` is "completed", "diverged" or "failed", with ``result.message``;
+    ``result.events`` lists the :class:`Event` records of the run (rejected steps, ...).
     """
 
     scenario: str
@@ -98,6 +110,7 @@ class Result:
     rrd: Path | None = None
     roles: dict[str, str] = field(default_factory=dict)
     components: dict[str, str] = field(default_factory=dict)   # name -> what it was
+    events: list[Event] = field(default_factory=list)          # in the order they happened
 
     def __getitem__(self, name: str) -> np.ndarray:
         try:

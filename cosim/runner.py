@@ -201,9 +201,13 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
             sinks.append(rlog)
         if on_start:
             on_start(built, rrd)
+        def on_event(ev):
+            if rlog is not None:
+                rlog.event(ev.time, f"{ev.block}: {ev.kind}: {ev.message}", "WARN")
+
         stats: RunStats = master.run(scn.t_end, t0=scn.t_start, recorder=recorder,
                                      record_every=scn.logging.every, progress=progress,
-                                     diverge_bound=scn.diverge_bound)
+                                     diverge_bound=scn.diverge_bound, on_event=on_event)
     except KeyboardInterrupt:
         if rlog is not None:
             rlog.close(f"interrupted at t = {rlog.t_last:.6g} s")
@@ -227,4 +231,5 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
     t, data = mem.arrays(recorder.width) if mem else (np.zeros(0), np.zeros((0, recorder.width)))
     return Result(scenario=scn.name, time=t, data=data, columns=col, metrics=m, status=stats.status,
                   message=stats.message, rrd=rrd, roles=dict(r),
-                  components={b.name: describe_block(b) for b in built.blocks})
+                  components={b.name: describe_block(b) for b in built.blocks},
+                  events=list(master.events))

@@ -17,9 +17,13 @@
 #include <stdint.h>
 
 /* Same numbering as fmi2Status and fmi3Status, so the FMI layer can cast. */
-typedef enum { COSIM_OK = 0, COSIM_WARNING = 1, COSIM_DISCARD = 2, COSIM_ERROR = 3 } CosimStatus;
+typedef enum {
+    COSIM_OK = 0, COSIM_WARNING = 1, COSIM_DISCARD = 2, COSIM_ERROR = 3, COSIM_FATAL = 4
+} CosimStatus;
 
-typedef enum { VT_FLOAT64, VT_INT32 } VarType;
+/* Storage in ModelVars: double, int32_t, float, bool. FMI 2.0 has no Float32, and its Boolean is an
+ * int: fmi2_cs.c converts to and from the bool fields. */
+typedef enum { VT_FLOAT64, VT_INT32, VT_FLOAT32, VT_BOOL } VarType;
 
 typedef enum {
     CAUS_PARAMETER, CAUS_CALCULATED_PARAMETER, CAUS_INPUT, CAUS_OUTPUT, CAUS_LOCAL
@@ -87,6 +91,19 @@ CosimStatus cosim_access(Model *m, const char *fn, VarType type, bool write, boo
                          const uint32_t vr[], size_t nvr, void *values, size_t nvalues);
 CosimStatus cosim_check_phase(const Model *m, const char *fn, unsigned allowed_phases);
 #define PHASES(p) (1u << (p))
+
+/* FMU state (FMI 2.0 fmi2FMUstate, FMI 3.0 fmi3FMUState): a copy of everything the model holds
+ * (ModelVars, time, phase), so a model keeps all its state in ModelVars. `*state` NULL allocates a
+ * new one, else it is overwritten. The serialized form is the same bytes behind a header that
+ * names the model's token, so a state from another model or build is refused. */
+CosimStatus cosim_get_state(Model *m, const char *fn, void **state);
+CosimStatus cosim_set_state(Model *m, const char *fn, const void *state);
+CosimStatus cosim_free_state(Model *m, const char *fn, void **state);
+size_t cosim_serialized_size(void);
+CosimStatus cosim_serialize(Model *m, const char *fn, const void *state, unsigned char *out,
+                            size_t size);
+CosimStatus cosim_deserialize(Model *m, const char *fn, const unsigned char *in, size_t size,
+                              void **state);
 
 /* ---- written by the model author in model.c -------------------------------------------------- */
 

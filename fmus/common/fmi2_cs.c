@@ -1,8 +1,8 @@
 /* FMI 2.0 Co-Simulation interface, shared by every model: it checks the arguments and translates
  * each call into model_common.c. Vector variables are the scalars q[1], q[2], ... with
  * consecutive value references. Every function of fmi2Functions.h that a Co-Simulation importer
- * may load is defined; those we do not support (FMU state, derivatives, Boolean and String
- * variables) return fmi2Error with a message. */
+ * may load is defined; those we do not support (derivatives, String variables) return fmi2Error
+ * with a message. */
 #include "fmi2Functions.h"
 #include "cosim_model.h"
 
@@ -129,6 +129,75 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                                      communicationStepSize);
 }
 
+/* fmi2Boolean is an int; the model stores bool. Converted through a buffer on the stack. */
+#define BOOL_CHUNK 64
+
+fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          fmi2Boolean value[]) {
+    CHECK_INSTANCE(c);
+    if (nvr > 0 && (!vr || !value))
+        return (fmi2Status)cosim_log(MODEL(c), COSIM_ERROR, "fmi2GetBoolean: vr or value is NULL");
+    bool buf[BOOL_CHUNK];
+    for (size_t i = 0; i < nvr; i += BOOL_CHUNK) {
+        size_t n = nvr - i < BOOL_CHUNK ? nvr - i : BOOL_CHUNK;
+        CosimStatus st = cosim_access(MODEL(c), "fmi2GetBoolean", VT_BOOL, false, false, vr + i, n,
+                                      buf, n);
+        if (st != COSIM_OK) return (fmi2Status)st;
+        for (size_t k = 0; k < n; k++) value[i + k] = buf[k] ? fmi2True : fmi2False;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Boolean value[]) {
+    CHECK_INSTANCE(c);
+    if (nvr > 0 && (!vr || !value))
+        return (fmi2Status)cosim_log(MODEL(c), COSIM_ERROR, "fmi2SetBoolean: vr or value is NULL");
+    bool buf[BOOL_CHUNK];
+    for (size_t i = 0; i < nvr; i += BOOL_CHUNK) {
+        size_t n = nvr - i < BOOL_CHUNK ? nvr - i : BOOL_CHUNK;
+        for (size_t k = 0; k < n; k++) buf[k] = value[i + k] != fmi2False;
+        CosimStatus st = cosim_access(MODEL(c), "fmi2SetBoolean", VT_BOOL, true, false, vr + i, n,
+                                      buf, n);
+        if (st != COSIM_OK) return (fmi2Status)st;
+    }
+    return fmi2OK;
+}
+
+/* ---- FMU state (canGetAndSetFMUstate, canSerializeFMUstate) ------------------------------- */
+
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+    CHECK_INSTANCE(c);
+    return (fmi2Status)cosim_get_state(MODEL(c), "fmi2GetFMUstate", FMUstate);
+}
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
+    CHECK_INSTANCE(c);
+    return (fmi2Status)cosim_set_state(MODEL(c), "fmi2SetFMUstate", FMUstate);
+}
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+    CHECK_INSTANCE(c);
+    return (fmi2Status)cosim_free_state(MODEL(c), "fmi2FreeFMUstate", FMUstate);
+}
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
+    CHECK_INSTANCE(c);
+    if (!size) return (fmi2Status)cosim_log(MODEL(c), COSIM_ERROR,
+                                            "fmi2SerializedFMUstateSize: size is NULL");
+    *size = cosim_serialized_size();
+    return fmi2OK;
+}
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[],
+                                 size_t size) {
+    CHECK_INSTANCE(c);
+    return (fmi2Status)cosim_serialize(MODEL(c), "fmi2SerializeFMUstate", FMUstate,
+                                       (unsigned char *)serializedState, size);
+}
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
+                                   fmi2FMUstate *FMUstate) {
+    CHECK_INSTANCE(c);
+    return (fmi2Status)cosim_deserialize(MODEL(c), "fmi2DeSerializeFMUstate",
+                                         (const unsigned char *)serializedState, size, FMUstate);
+}
+
 /* ---- not supported: fmi2Error with a message ------------------------------------------------- */
 
 static fmi2Status unsupported(fmi2Component c, const char *fn) {
@@ -136,32 +205,10 @@ static fmi2Status unsupported(fmi2Component c, const char *fn) {
     return (fmi2Status)cosim_log(MODEL(c), COSIM_ERROR, "%s is not supported by this FMU", fn);
 }
 
-fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                          fmi2Boolean value[]) { return unsupported(c, "fmi2GetBoolean"); }
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                          fmi2String value[]) { return unsupported(c, "fmi2GetString"); }
-fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                          const fmi2Boolean value[]) { return unsupported(c, "fmi2SetBoolean"); }
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                          const fmi2String value[]) { return unsupported(c, "fmi2SetString"); }
-fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
-    return unsupported(c, "fmi2GetFMUstate");
-}
-fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
-    return unsupported(c, "fmi2SetFMUstate");
-}
-fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
-    return unsupported(c, "fmi2FreeFMUstate");
-}
-fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
-    return unsupported(c, "fmi2SerializedFMUstateSize");
-}
-fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[],
-                                 size_t size) { return unsupported(c, "fmi2SerializeFMUstate"); }
-fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
-                                   fmi2FMUstate *FMUstate) {
-    return unsupported(c, "fmi2DeSerializeFMUstate");
-}
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[],
                                         size_t nUnknown, const fmi2ValueReference vKnown_ref[],
                                         size_t nKnown, const fmi2Real dvKnown[],

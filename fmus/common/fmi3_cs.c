@@ -129,6 +129,53 @@ fmi3Status fmi3SetInt32(fmi3Instance instance, const fmi3ValueReference vr[], si
                                     vr, nvr, (void *)values, nValues);
 }
 
+#define ACCESS3(fn, T, VT, WRITE, QUAL)                                                        \
+    fmi3Status fn(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,            \
+                  QUAL T values[], size_t nValues) {                                           \
+        CHECK_INSTANCE(instance);                                                              \
+        return (fmi3Status)cosim_access(MODEL(instance), #fn, VT, WRITE, true, vr, nvr,        \
+                                        (void *)values, nValues);                              \
+    }
+
+ACCESS3(fmi3GetFloat32, fmi3Float32, VT_FLOAT32, false, )
+ACCESS3(fmi3SetFloat32, fmi3Float32, VT_FLOAT32, true, const)
+ACCESS3(fmi3GetBoolean, fmi3Boolean, VT_BOOL, false, )
+ACCESS3(fmi3SetBoolean, fmi3Boolean, VT_BOOL, true, const)
+
+/* ---- FMU state (canGetAndSetFMUstate, canSerializeFMUstate) ------------------------------- */
+
+fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
+    CHECK_INSTANCE(instance);
+    return (fmi3Status)cosim_get_state(MODEL(instance), "fmi3GetFMUState", FMUState);
+}
+fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState) {
+    CHECK_INSTANCE(instance);
+    return (fmi3Status)cosim_set_state(MODEL(instance), "fmi3SetFMUState", FMUState);
+}
+fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
+    CHECK_INSTANCE(instance);
+    return (fmi3Status)cosim_free_state(MODEL(instance), "fmi3FreeFMUState", FMUState);
+}
+fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState, size_t *size) {
+    CHECK_INSTANCE(instance);
+    if (!size) return (fmi3Status)cosim_log(MODEL(instance), COSIM_ERROR,
+                                            "fmi3SerializedFMUStateSize: size is NULL");
+    *size = cosim_serialized_size();
+    return fmi3OK;
+}
+fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState,
+                                 fmi3Byte serializedState[], size_t size) {
+    CHECK_INSTANCE(instance);
+    return (fmi3Status)cosim_serialize(MODEL(instance), "fmi3SerializeFMUState", FMUState,
+                                       serializedState, size);
+}
+fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte serializedState[],
+                                   size_t size, fmi3FMUState *FMUState) {
+    CHECK_INSTANCE(instance);
+    return (fmi3Status)cosim_deserialize(MODEL(instance), "fmi3DeserializeFMUState",
+                                         serializedState, size, FMUState);
+}
+
 fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoint,
                       fmi3Float64 communicationStepSize, fmi3Boolean noSetFMUStatePriorToCurrentPoint,
                       fmi3Boolean *eventHandlingNeeded, fmi3Boolean *terminateSimulation,
@@ -157,7 +204,6 @@ static fmi3Status no_such_type(fmi3Instance instance, const char *fn, size_t nvr
     fmi3Status fn(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,            \
                   QUAL T values[], size_t nValues) { return no_such_type(instance, #fn, nvr); }
 
-NO_SUCH_TYPE(fmi3GetFloat32, fmi3Float32, )
 NO_SUCH_TYPE(fmi3GetInt8, fmi3Int8, )
 NO_SUCH_TYPE(fmi3GetUInt8, fmi3UInt8, )
 NO_SUCH_TYPE(fmi3GetInt16, fmi3Int16, )
@@ -165,9 +211,7 @@ NO_SUCH_TYPE(fmi3GetUInt16, fmi3UInt16, )
 NO_SUCH_TYPE(fmi3GetUInt32, fmi3UInt32, )
 NO_SUCH_TYPE(fmi3GetInt64, fmi3Int64, )
 NO_SUCH_TYPE(fmi3GetUInt64, fmi3UInt64, )
-NO_SUCH_TYPE(fmi3GetBoolean, fmi3Boolean, )
 NO_SUCH_TYPE(fmi3GetString, fmi3String, )
-NO_SUCH_TYPE(fmi3SetFloat32, fmi3Float32, const)
 NO_SUCH_TYPE(fmi3SetInt8, fmi3Int8, const)
 NO_SUCH_TYPE(fmi3SetUInt8, fmi3UInt8, const)
 NO_SUCH_TYPE(fmi3SetInt16, fmi3Int16, const)
@@ -175,7 +219,6 @@ NO_SUCH_TYPE(fmi3SetUInt16, fmi3UInt16, const)
 NO_SUCH_TYPE(fmi3SetUInt32, fmi3UInt32, const)
 NO_SUCH_TYPE(fmi3SetInt64, fmi3Int64, const)
 NO_SUCH_TYPE(fmi3SetUInt64, fmi3UInt64, const)
-NO_SUCH_TYPE(fmi3SetBoolean, fmi3Boolean, const)
 NO_SUCH_TYPE(fmi3SetString, fmi3String, const)
 
 fmi3Status fmi3GetBinary(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
@@ -212,13 +255,6 @@ UNSUPPORTED(fmi3GetVariableDependencies, fmi3ValueReference dependent,
             size_t elementIndicesOfDependent[], fmi3ValueReference independents[],
             size_t elementIndicesOfIndependents[], fmi3DependencyKind dependencyKinds[],
             size_t nDependencies)
-UNSUPPORTED(fmi3GetFMUState, fmi3FMUState *FMUState)
-UNSUPPORTED(fmi3SetFMUState, fmi3FMUState FMUState)
-UNSUPPORTED(fmi3FreeFMUState, fmi3FMUState *FMUState)
-UNSUPPORTED(fmi3SerializedFMUStateSize, fmi3FMUState FMUState, size_t *size)
-UNSUPPORTED(fmi3SerializeFMUState, fmi3FMUState FMUState, fmi3Byte serializedState[], size_t size)
-UNSUPPORTED(fmi3DeserializeFMUState, const fmi3Byte serializedState[], size_t size,
-            fmi3FMUState *FMUState)
 UNSUPPORTED(fmi3GetDirectionalDerivative, const fmi3ValueReference unknowns[], size_t nUnknowns,
             const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[],
             size_t nSeed, fmi3Float64 sensitivity[], size_t nSensitivity)

@@ -16,7 +16,8 @@ static const char *const PHASE_NAMES[] = {
 static const char *const CAUSALITY_NAMES[] = {
     "parameter", "calculated parameter", "input", "output", "local variable"
 };
-static const char *const TYPE_NAMES[] = {"Float64/Real", "Int32/Integer"};
+static const char *const TYPE_NAMES[] = {"Float64/Real", "Int32/Integer", "Float32", "Boolean"};
+static const size_t TYPE_WIDTHS[] = {sizeof(double), sizeof(int32_t), sizeof(float), sizeof(bool)};
 
 CosimStatus cosim_log(const Model *m, CosimStatus status, const char *fmt, ...) {
     if (!m->log || (status == COSIM_OK && !m->logging_on)) return status;
@@ -131,7 +132,7 @@ static bool settable(const Model *m, const VarInfo *v) {
 
 CosimStatus cosim_access(Model *m, const char *fn, VarType type, bool write, bool arrays,
                          const uint32_t vr[], size_t nvr, void *values, size_t nvalues) {
-    const size_t width = type == VT_FLOAT64 ? sizeof(double) : sizeof(int32_t);
+    const size_t width = TYPE_WIDTHS[type];
     if (nvr > 0 && !values) return cosim_log(m, COSIM_ERROR, "%s: values is NULL", fn);
     if (!write && m->phase == PHASE_INITIALIZATION) {
         /* Outputs read during initialization reflect the parameters and inputs set so far. */
@@ -155,7 +156,7 @@ CosimStatus cosim_access(Model *m, const char *fn, VarType type, bool write, boo
                 return cosim_log(m, COSIM_ERROR, "%s: time (value reference 0) is a %s variable",
                                  fn, TYPE_NAMES[VT_FLOAT64]);
             if (pos + 1 > nvalues) break;
-            memcpy((char *)values + pos * width, &m->time, width);
+            memcpy((char *)values + pos * width, &m->time, sizeof m->time);
             pos += 1;
             continue;
         }
@@ -187,5 +188,79 @@ CosimStatus cosim_access(Model *m, const char *fn, VarType type, bool write, boo
     if (pos != nvalues && (arrays || pos > nvalues))
         return cosim_log(m, COSIM_ERROR, "%s: %zu values given for value references that hold %s%zu",
                          fn, nvalues, pos > nvalues ? "at least " : "", pos);
+    return COSIM_OK;
+}
+
+/* ---- FMU state ------------------------------------------------------------------------------ */
+
+typedef struct {
+    ModelVars v;
+    double time;
+    Phase phase;
+    bool inputs_changed;
+} SavedState;
+
+static const char STATE_MAGIC[8] = {'c', 'o', 's', 'i', 'm', 'S', 'T', '1'};
+#define TOKEN_LEN (sizeof MODEL_TOKEN - 1)
+
+CosimStatus cosim_get_state(Model *m, const char *fn, void **state) {
+    if (!state) return cosim_log(m, COSIM_ERROR, "%s: FMUstate is NULL", fn);
+    SavedState *s = *state;
+    if (!s && !(s = malloc(sizeof *s))) return cosim_log(m, COSIM_ERROR, "%s: out of memory", fn);
+    s->v = m->v;
+    s->time = m->time;
+    s->phase = m->phase;
+    s->inputs_changed = m->inputs_changed;
+    *state = s;
+    return COSIM_OK;
+}
+
+CosimStatus cosim_set_state(Model *m, const char *fn, const void *state) {
+    const SavedState *s = state;
+    if (!s) return cosim_log(m, COSIM_ERROR, "%s: FMUstate is NULL", fn);
+    m->v = s->v;
+    m->time = s->time;
+    m->phase = s->phase;
+    m->inputs_changed = s->inputs_changed;
+    return COSIM_OK;
+}
+
+CosimStatus cosim_free_state(Model *m, const char *fn, void **state) {
+    if (state) {
+        free(*state);
+        *state = NULL;
+    }
+    return COSIM_OK;
+}
+
+size_t cosim_serialized_size(void) { return sizeof STATE_MAGIC + TOKEN_LEN + sizeof(SavedState); }
+
+CosimStatus cosim_serialize(Model *m, const char *fn, const void *state, unsigned char *out,
+                            size_t size) {
+    if (!state || !out) return cosim_log(m, COSIM_ERROR, "%s: FMUstate or buffer is NULL", fn);
+    if (size < cosim_serialized_size())
+        return cosim_log(m, COSIM_ERROR, "%s: buffer of %zu bytes, %zu needed", fn, size,
+                         cosim_serialized_size());
+    memcpy(out, STATE_MAGIC, sizeof STATE_MAGIC);
+    memcpy(out + sizeof STATE_MAGIC, MODEL_TOKEN, TOKEN_LEN);
+    memcpy(out + sizeof STATE_MAGIC + TOKEN_LEN, state, sizeof(SavedState));
+    return COSIM_OK;
+}
+
+CosimStatus cosim_deserialize(Model *m, const char *fn, const unsigned char *in, size_t size,
+                              void **state) {
+    if (!in || !state) return cosim_log(m, COSIM_ERROR, "%s: buffer or FMUstate is NULL", fn);
+    if (size != cosim_serialized_size() || memcmp(in, STATE_MAGIC, sizeof STATE_MAGIC) != 0
+        || memcmp(in + sizeof STATE_MAGIC, MODEL_TOKEN, TOKEN_LEN) != 0)
+        return cosim_log(m, COSIM_ERROR, "%s: not a state serialized by this FMU (%s)", fn,
+                         MODEL_TOKEN);
+    SavedState *s = *state;
+    if (!s && !(s = malloc(sizeof *s))) return cosim_log(m, COSIM_ERROR, "%s: out of memory", fn);
+    memcpy(s, in + sizeof STATE_MAGIC + TOKEN_LEN, sizeof *s);
+    if (s->phase > PHASE_ERROR) {
+        if (!*state) free(s);
+        return cosim_log(m, COSIM_ERROR, "%s: corrupt state", fn);
+    }
+    *state = s;
     return COSIM_OK;
 }
