@@ -93,13 +93,21 @@ def cmd_check(a) -> int:
     try:
         m = built.master
         print(f"{a.scenario}: ok")
-        print(f"  {len(m.blocks)} blocks, {len(m.connections)} connections, step {scn.step:g} s, "
-              f"t_end {scn.t_end:g} s")
+        src = {k: f" (DefaultExperiment of {v})" for k, v in scn.defaults_from.items()}
+        print(f"  {len(m.blocks)} blocks, {len(m.connections)} connections, step {scn.step:g} s"
+              f"{src.get('step', '')}, t_end {scn.t_end:g} s{src.get('t_end', '')}"
+              + (f", t_start {scn.t_start:g} s{src['t_start']}" if "t_start" in src else ""))
         print("  order within a step: " + " -> ".join(b.name for b in m.order))
         for b in m.blocks:
             print(f"  {b.name:<12} {b.kind:<7} rate {b.rate}  in: "
                   f"{', '.join(f'{p.name}[{p.size}]' for p in b.inputs) or '-'}  out: "
                   f"{', '.join(f'{p.name}[{p.size}]' for p in b.outputs) or '-'}")
+            de = getattr(b, "default_experiment", None)
+            if de:
+                names = {"t_start": "startTime", "t_end": "stopTime", "step": "stepSize"}
+                print(f"  {'':<12} DefaultExperiment: " + ", ".join(f"{names[k]} {v:g}" for k, v in de.items()))
+            for var, why in getattr(b, "ignored", {}).items():
+                print(f"  {'':<12} not a port: {var}: {why}")
     finally:
         for b in built.blocks:
             b.close()

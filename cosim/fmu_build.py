@@ -402,9 +402,10 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: Sequence[
     cs = ET.SubElement(root, "CoSimulation", {
         "modelIdentifier": spec.name,
         "canHandleVariableCommunicationStepSize": "true",
-        # the whole model is ModelVars, time and phase (fmus/common/model_common.c)
-        "canGetAndSetFMUstate": "true",
-        "canSerializeFMUstate": "true",
+        # the whole model is ModelVars, time and phase (fmus/common/model_common.c); FMI 3.0
+        # spells the attributes with a capital S
+        f"canGetAndSetFMU{'S' if fmi3 else 's'}tate": "true",
+        f"canSerializeFMU{'S' if fmi3 else 's'}tate": "true",
         **({} if fmi3 else {"canNotUseMemoryManagementFunctions": "true"}),
     })
     if not fmi3 and source_files:

@@ -102,6 +102,7 @@ class Scenario:
     components: list[ComponentSpec]
     connections: list[Connection]
     logging: LoggingSpec
+    defaults_from: dict[str, str] = field(default_factory=dict)  # simulation key -> FMU block it came from
 
     @property
     def file(self) -> str:
@@ -194,13 +195,37 @@ def load(path: str | Path, overrides: dict[str, Any] | None = None, *,
     name = convert(meta.get("name", path.stem), str, "scenario.name", f)
     description = convert(meta.get("description", ""), str, "scenario.description", f)
 
-    if "simulation" not in data:
-        raise _err("missing table [simulation] (with t_end and step)", f, "simulation")
-    sim = _table(data["simulation"], f, "simulation")
+    sim = _table(data.get("simulation", {}), f, "simulation")
     _unknown(sim, SIM_KEYS, f, "simulation")
+
+    comps: list[ComponentSpec] = []
+    comp_tables = _table(data.get("components", {}), f, "components")
+    entries = [(n_, f"components.{n_}", t) for n_, t in comp_tables.items()]
+    for role in ("controller", "reference"):
+        if role in data:
+            if role in comp_tables:
+                raise _err(f"'{role}' is given both as [{role}] and [components.{role}]", f, role)
+            entries.append((role, role, data[role]))
+    if not entries:
+        raise _err("no components: add [components.NAME] tables, [controller] and [reference]", f, "components")
+    for cname, where, tbl in entries:
+        comps.append(_component(cname, where, tbl, path, f))
+
+    # What the scenario does not say comes from the first FMU's DefaultExperiment.
+    defaults_from: dict[str, str] = {}
+    if any(k not in sim for k in ("t_end", "step", "t_start")):
+        for key, (value, block) in _fmu_defaults(comps, f).items():
+            if key not in sim:
+                sim = {**sim, key: value}
+                defaults_from[key] = block
     for k in ("t_end", "step"):
+        if k not in sim and "simulation" not in data:
+            raise _err("missing table [simulation] (with t_end and step; no FMU of the scenario gives "
+                       "a DefaultExperiment)", f, "simulation")
         if k not in sim:
-            raise _err(f"missing '{k}' (seconds)", f, f"simulation.{k}")
+            attr = {"t_end": "stopTime", "step": "stepSize"}[k]
+            raise _err(f"missing '{k}' (seconds), and no FMU of the scenario gives a DefaultExperiment "
+                       f"{attr}", f, f"simulation.{k}")
     t_end_v = convert(sim["t_end"], float, "simulation.t_end", f)
     step_v = convert(sim["step"], float, "simulation.step", f)
     t_start = convert(sim.get("t_start", 0.0), float, "simulation.t_start", f)
@@ -217,19 +242,6 @@ def load(path: str | Path, overrides: dict[str, Any] | None = None, *,
                    f, "simulation.t_end")
     if bound <= 0:
         raise _err("diverge_bound must be > 0", f, "simulation.diverge_bound")
-
-    comps: list[ComponentSpec] = []
-    comp_tables = _table(data.get("components", {}), f, "components")
-    entries = [(n_, f"components.{n_}", t) for n_, t in comp_tables.items()]
-    for role in ("controller", "reference"):
-        if role in data:
-            if role in comp_tables:
-                raise _err(f"'{role}' is given both as [{role}] and [components.{role}]", f, role)
-            entries.append((role, role, data[role]))
-    if not entries:
-        raise _err("no components: add [components.NAME] tables, [controller] and [reference]", f, "components")
-    for cname, where, tbl in entries:
-        comps.append(_component(cname, where, tbl, path, f))
 
     conns_raw = data.get("connections", [])
     if not isinstance(conns_raw, list) or not all(isinstance(c, str) for c in conns_raw):
@@ -257,7 +269,7 @@ def load(path: str | Path, overrides: dict[str, Any] | None = None, *,
 
     return Scenario(path=path, name=name, description=description, text=text, t_end=t_end_v,
                     step=step_v, t_start=t_start, diverge_bound=bound, components=comps,
-                    connections=conns, logging=log)
+                    connections=conns, logging=log, defaults_from=defaults_from)
 
 
 def _component(name: str, where: str, tbl: Any, path: Path, f: str) -> ComponentSpec:
@@ -342,6 +354,39 @@ def _robot(tbl: dict, kind: str, ref: str, where: str, path: Path, f: str) -> st
     return robot
 
 
+def _fmu_path(spec: ComponentSpec, file: str) -> str:
+    """The FMU file of an fmu component (a project model is built on first use)."""
+    if _is_path(spec.ref):
+        return spec.ref
+    from . import fmu_build
+    try:
+        return str(fmu_build.resolve(spec.ref, spec.fmi_version, robot=spec.robot))
+    except BuildError:
+        raise
+    except RobotModelError as exc:
+        raise _err(str(exc), file, f"{spec.where}.robot") from None
+    except UserError as exc:
+        raise _err(str(exc), file, f"{spec.where}.fmu") from None
+
+
+def _fmu_defaults(comps: list[ComponentSpec], file: str) -> dict[str, tuple[float, str]]:
+    """{"t_end" | "step" | "t_start": (value, block)} from the DefaultExperiment of the first FMU
+    that gives each."""
+    from .errors import FMUFileError
+    from .fmu import default_experiment
+    out: dict[str, tuple[float, str]] = {}
+    for spec in comps:
+        if spec.kind != "fmu":
+            continue
+        try:
+            de = default_experiment(_fmu_path(spec, file))
+        except FMUFileError as exc:
+            raise _err(str(exc), file, f"{spec.where}.fmu") from None
+        for k, v in de.items():
+            out.setdefault(k, (v, spec.name))
+    return out
+
+
 def _is_path(ref: str) -> bool:
     """An FMU given by path (anything ending in .fmu or with a folder), not a model of fmus/."""
     return ref.endswith(".fmu") or "/" in ref or "\\" in ref
@@ -351,17 +396,7 @@ def build_block(spec: ComponentSpec, file: str) -> Block:
     """Instantiate one component (building a project FMU from ``fmus/`` if needed)."""
     if spec.kind == "fmu":
         from .fmu import FMUBlock
-        path = spec.ref
-        if not _is_path(path):
-            from . import fmu_build
-            try:
-                path = str(fmu_build.resolve(path, spec.fmi_version, robot=spec.robot))
-            except BuildError:
-                raise
-            except RobotModelError as exc:
-                raise _err(str(exc), file, f"{spec.where}.robot") from None
-            except UserError as exc:
-                raise _err(str(exc), file, f"{spec.where}.fmu") from None
+        path = _fmu_path(spec, file)
         from .errors import FMUFileError
         try:
             return FMUBlock(spec.name, path, params=spec.params, ports=spec.ports, rate=spec.rate,
