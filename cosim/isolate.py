@@ -81,6 +81,9 @@ class IsolatedFMU(FMUBlock):
                     "step": "fmi2DoStep" if v2 else "fmi3DoStep"}
         self._fn["io"] = self._fn["set"] if self.inputs else self._fn["get"]
 
+    def rollback_refusal(self) -> str | None:
+        return "it runs in a child process (isolate = true), whose FMU state the master cannot save"
+
     def start(self, t0: float) -> None:
         n_in = sum(p.size for p in self.inputs)
         n_out = sum(p.size for p in self.outputs)
@@ -339,6 +342,7 @@ def _child(cmd_fd: int, rep_fd: int, mem_fd: int) -> int:
             out_slots = list(range(n_i, len(vals)))
             block.bind(vals, list(range(n_i)), out_slots)
             block.start(t0)
+            block.finish_start(t0)  # inputs in initialization mode: their start values here
         except BaseException as exc:  # noqa: BLE001 - sent to the master
             reply_error(exc)
             return 1

@@ -300,9 +300,14 @@ def _run(scn: Scenario, *, out, rrd, do_log, spawn, connect, keep, progress, on_
             guard.set_emergency(emergency)
         if on_start:
             on_start(built, rrd)
+
+        def on_event(ev):
+            if rlog is not None:
+                rlog.event(ev.time, f"{ev.block}: {ev.kind}: {ev.message}", "WARN")
+
         stats: RunStats = master.run(scn.t_end, t0=scn.t_start, recorder=recorder,
                                      record_every=scn.logging.every, progress=progress,
-                                     diverge_bound=scn.diverge_bound,
+                                     diverge_bound=scn.diverge_bound, on_event=on_event,
                                      flush_interval=scn.logging.flush_interval)
     except KeyboardInterrupt as exc:
         guard.set_emergency(None)
@@ -342,4 +347,5 @@ def _run(scn: Scenario, *, out, rrd, do_log, spawn, connect, keep, progress, on_
     t, data = mem.arrays(recorder.width) if mem else (np.zeros(0), np.zeros((0, recorder.width)))
     return Result(scenario=scn.name, time=t, data=data, columns=col, metrics=m, status=stats.status,
                   message=stats.message, rrd=rrd, roles=dict(r),
-                  components={b.name: describe_block(b) for b in built.blocks})
+                  components={b.name: describe_block(b) for b in built.blocks},
+                  events=list(master.events))

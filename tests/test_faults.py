@@ -332,6 +332,7 @@ def test_signals_and_kill_on_a_long_logged_run(dirs, fault_fmus):
     # what the next start does (cosim.runner.run -> guard.scratch_dir) removes it and names the
     # unclosed log, which the CLI prints as a note
     notes = guard.clean_stale(d / "tmp")
+    guard.stale_notes()  # taken, so that later CLI calls of this process do not print them
     assert not list((d / "tmp").iterdir())
     assert len(notes) == 1 and f"a previous run ended without closing its log {rrd(d)}" in notes[0]
 
