@@ -27,7 +27,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import scipy.linalg
 
 from ..errors import RobotModelError
 from . import native
@@ -317,6 +316,8 @@ def base_parameters(model, *, samples: int | None = None, seed: int = 0,
     live = norms > 1e-12 * max(norms.max(), 1e-300)
     scale = np.where(live, norms, 1.0)
     Ws = W / scale
+    import scipy.linalg  # here, not at the top: scipy.linalg costs ~0.3 s to import
+
     _, R, piv = scipy.linalg.qr(Ws, mode="economic", pivoting=True)
     diag = np.abs(np.diag(R))
     r = int(np.sum(diag > rtol * diag[0]))

@@ -1,0 +1,118 @@
+"""Start-up cost of `cosim run` (a script, not a test). Prints a table.
+
+    python bench/bench_startup.py                 # the default scenario, 5 runs each
+    python bench/bench_startup.py --runs 9 --top 25 [SCENARIO]
+
+(a) `cosim run SCENARIO` in a fresh process, end to end (process start to exit), minus the
+    simulation wall time the run itself reports ("simulated 10 s in X s wall": the master's loop,
+    including starting the blocks). Target (issue 6): <= 0.6 s beyond the simulation, with logging.
+    The floors next to it: `python -c pass`, `import numpy` and `import rerun` alone, each in a
+    fresh process: no run can start faster than the interpreter plus the rerun import it needs.
+(b) `python -X importtime` of one such run: the modules that cost most, cumulative, top level
+    first, and whether scipy, control, tqdm or pandas were imported at all (they should not be).
+
+Medians over the runs: the machine is shared, single runs vary by a factor of two.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIO = ROOT / "scenarios" / "slotine_li_2link.toml"
+SIM = re.compile(r"simulated \S+ s in ([0-9.]+) s wall")
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
+def run_once(scenario: Path, out: Path, extra: list[str] = ()) -> tuple[float, float, str]:
+    """(end-to-end wall, reported simulation wall, stderr) of one `cosim run` in a new process."""
+    cmd = [sys.executable, *extra, "-m", "cosim.cli", "run", str(scenario), "--out", str(out), "-q"]
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True, env=_env())
+    wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed ({p.returncode}):\n{p.stderr}")
+    m = SIM.search(p.stdout)
+    if not m:
+        raise SystemExit(f"no 'simulated ... s wall' line in the output:\n{p.stdout}")
+    return wall, float(m.group(1)), p.stderr
+
+
+def floor(code: str, runs: int) -> float:
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", code], check=True, env=_env())
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def importtime(stderr: str) -> list[tuple[int, int, str]]:
+    """(cumulative us, depth, module) of every `-X importtime` line."""
+    rows = []
+    for line in stderr.splitlines():
+        if not line.startswith("import time:") or "cumulative" in line:
+            continue
+        _, cum, name = line.split("|")
+        depth = (len(name) - len(name.lstrip(" ")) - 1) // 2
+        rows.append((int(cum), depth, name.strip()))
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("scenario", nargs="?", default=str(SCENARIO))
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--top", type=int, default=15, help="import-time rows to show")
+    a = ap.parse_args()
+    scn = Path(a.scenario)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        run_once(scn, out)  # build the FMU on first use, warm the page cache
+        rows = [run_once(scn, out) for _ in range(a.runs)]
+        _, _, err = run_once(scn, out, ["-X", "importtime"])
+    walls = [w for w, _, _ in rows]
+    sims = [s for _, s, _ in rows]
+    beyond = [w - s for w, s, _ in rows]
+    b = statistics.median(beyond)
+    print(f"(a) `cosim run {scn.name}` with logging, {a.runs} runs in fresh processes (medians)")
+    print(f"    end to end                        {statistics.median(walls):6.3f} s")
+    print(f"    simulation (reported by the run)  {statistics.median(sims):6.3f} s")
+    print(f"    beyond the simulation             {b:6.3f} s  (min {min(beyond):.3f}, max {max(beyond):.3f})"
+          f"   target <= 0.6 s: {'met' if b <= 0.6 else 'NOT met'}")
+    f_py = floor("pass", a.runs)
+    f_np = floor("import numpy", a.runs)
+    f_rr = floor("import rerun", a.runs)
+    print(f"    floors: python -c pass {f_py:.3f} s, import numpy {f_np:.3f} s, import rerun {f_rr:.3f} s"
+          f" (rerun alone {f_rr - f_np:.3f} s over numpy)")
+
+    imp = importtime(err)
+    total = sum(c for c, d, _ in imp if d == 0)
+    print(f"\n(b) -X importtime of one run: {total / 1e3:.0f} ms of imports in all; top level, cumulative")
+    top = sorted((r for r in imp if r[1] == 0), reverse=True)[: a.top]
+    for cum, _, name in top:
+        print(f"    {cum / 1e3:8.1f} ms  {name}")
+    print("    largest at any depth:")
+    for cum, d, name in sorted((r for r in imp if r[1] > 0), reverse=True)[:8]:
+        print(f"    {cum / 1e3:8.1f} ms  {'  ' * d}{name}")
+    names = {n for _, _, n in imp}
+    for mod in ("scipy", "control", "tqdm", "pandas", "rerun", "fmpy"):
+        print(f"    {mod:<8} {'imported' if mod in names else 'not imported'}")
+
+
+if __name__ == "__main__":
+    main()
