@@ -11,6 +11,11 @@
 (b) `python -X importtime` of one such run: the modules that cost most, cumulative, top level
     first, and whether scipy, control, tqdm or pandas were imported at all (they should not be).
 
+Bytecode: by default the child processes cache compiled modules as any normal installation does
+(in a private ``PYTHONPYCACHEPREFIX``, so the tree stays clean), even when the calling environment
+sets ``PYTHONDONTWRITEBYTECODE``; ``--no-bytecode`` measures the cold case, where every start
+compiles the project's sources again (that costs 0.2-0.3 s by itself).
+
 Medians over the runs: the machine is shared, single runs vary by a factor of two.
 """
 
@@ -31,8 +36,17 @@ SCENARIO = ROOT / "scenarios" / "slotine_li_2link.toml"
 SIM = re.compile(r"simulated \S+ s in ([0-9.]+) s wall")
 
 
+BYTECODE = True
+
+
 def _env() -> dict[str, str]:
     env = dict(os.environ)
+    if BYTECODE:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        env["PYTHONPYCACHEPREFIX"] = str(Path(tempfile.gettempdir()) / "cosim-bench-pycache")
+    else:
+        env["PYTHONDONTWRITEBYTECODE"] = "1"
+        env.pop("PYTHONPYCACHEPREFIX", None)
     env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     return env
 
@@ -60,6 +74,22 @@ def floor(code: str, runs: int) -> float:
     return statistics.median(times)
 
 
+CHILD = r"""
+import sys
+from cosim.cli import main
+main(["run", sys.argv[1], "--out", sys.argv[2], "-q"])  # with argv, main returns
+print(" ".join(sorted(m for m in sys.modules if "." not in m)), file=sys.stderr)
+"""
+
+
+def modules_after_run(scenario: Path) -> set[str]:
+    """The top-level modules loaded by the end of one run (read from the process itself)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        p = subprocess.run([sys.executable, "-c", CHILD, str(scenario), tmp], capture_output=True,
+                           text=True, env=_env())
+    return set(p.stderr.split()[-1000:]) if p.returncode == 0 else set()
+
+
 def importtime(stderr: str) -> list[tuple[int, int, str]]:
     """(cumulative us, depth, module) of every `-X importtime` line."""
     rows = []
@@ -77,7 +107,11 @@ def main() -> None:
     ap.add_argument("scenario", nargs="?", default=str(SCENARIO))
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--top", type=int, default=15, help="import-time rows to show")
+    ap.add_argument("--no-bytecode", action="store_true",
+                    help="compile every module at each start (PYTHONDONTWRITEBYTECODE=1)")
     a = ap.parse_args()
+    global BYTECODE
+    BYTECODE = not a.no_bytecode
     scn = Path(a.scenario)
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -89,7 +123,8 @@ def main() -> None:
     sims = [s for _, s, _ in rows]
     beyond = [w - s for w, s, _ in rows]
     b = statistics.median(beyond)
-    print(f"(a) `cosim run {scn.name}` with logging, {a.runs} runs in fresh processes (medians)")
+    print(f"(a) `cosim run {scn.name}` with logging, {a.runs} runs in fresh processes (medians), "
+          f"{'bytecode cached' if BYTECODE else 'no bytecode cache (sources compiled at each start)'}")
     print(f"    end to end                        {statistics.median(walls):6.3f} s")
     print(f"    simulation (reported by the run)  {statistics.median(sims):6.3f} s")
     print(f"    beyond the simulation             {b:6.3f} s  (min {min(beyond):.3f}, max {max(beyond):.3f})"
@@ -109,9 +144,9 @@ def main() -> None:
     print("    largest at any depth:")
     for cum, d, name in sorted((r for r in imp if r[1] > 0), reverse=True)[:8]:
         print(f"    {cum / 1e3:8.1f} ms  {'  ' * d}{name}")
-    names = {n for _, _, n in imp}
-    for mod in ("scipy", "control", "tqdm", "pandas", "rerun", "fmpy"):
-        print(f"    {mod:<8} {'imported' if mod in names else 'not imported'}")
+    loaded = modules_after_run(scn)
+    print("    after the run: " + ", ".join(f"{m} {'imported' if m in loaded else 'not imported'}"
+                                          for m in ("scipy", "control", "tqdm", "rerun", "fmpy")))
 
 
 if __name__ == "__main__":

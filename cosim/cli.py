@@ -169,6 +169,36 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; returns its exit code.
+
+    Called without ``argv`` (the ``cosim`` console script, ``python -m cosim.cli``) it reads the
+    process's command line and then ends the process itself: see :func:`_exit`.
+    """
+    rc = _main(argv)
+    if argv is None:
+        _exit(rc)
+    return rc
+
+
+def _exit(rc: int) -> None:
+    """Flush the output, run the atexit handlers, and leave without the interpreter's teardown.
+
+    Tearing down the modules of rerun, pyarrow and numpy costs about 0.1 s at every exit and does
+    nothing useful here: every file (the .rrd log included) is closed before this point, and the
+    atexit handlers (rerun's shutdown among them) still run.
+    """
+    import atexit
+
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe (cosim run ... | head)
+            pass
+    atexit._run_exitfuncs()
+    os._exit(rc)
+
+
+def _main(argv: list[str] | None) -> int:
     a = parser().parse_args(argv)
     try:
         return a.func(a)

@@ -9,7 +9,6 @@ its own can register more blocks through the ``cosim.blocks`` entry-point group.
 from __future__ import annotations
 
 import importlib
-from importlib.metadata import entry_points
 from typing import Callable, TypeVar
 
 from .block import PythonBlock
@@ -24,6 +23,7 @@ _BUILTIN_MODULES = (
     "controllers",
 )
 _loaded = False
+_plugins_loaded = False
 
 
 def register(name: str) -> Callable[[B], B]:
@@ -42,19 +42,26 @@ def register(name: str) -> Callable[[B], B]:
     return deco
 
 
-def _load() -> None:
-    global _loaded
-    if _loaded:
-        return
-    _loaded = True
-    for mod in _BUILTIN_MODULES:
-        importlib.import_module(mod)
-    for ep in entry_points(group="cosim.blocks"):
-        ep.load()
+def _load(plugins: bool = True) -> None:
+    """Import the shipped blocks, and with ``plugins`` those of the ``cosim.blocks`` entry points.
+    Scanning the installed distributions for entry points costs 10-30 ms, so a name found among
+    the shipped blocks does not wait for it."""
+    global _loaded, _plugins_loaded
+    if not _loaded:
+        _loaded = True
+        for mod in _BUILTIN_MODULES:
+            importlib.import_module(mod)
+    if plugins and not _plugins_loaded:
+        _plugins_loaded = True
+        from importlib.metadata import entry_points
+        for ep in entry_points(group="cosim.blocks"):
+            ep.load()
 
 
 def get(name: str) -> type[PythonBlock] | None:
-    _load()
+    _load(plugins=False)
+    if name not in _REGISTRY:
+        _load()
     return _REGISTRY.get(name)
 
 

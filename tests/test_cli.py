@@ -201,3 +201,40 @@ def test_fmu_with_mixed_feedthrough_outputs_keeps_its_state_outputs_fresh(tmp_pa
         "controller.block": "constant", "controller.params": {"value": [0.0]},
         "reference.generator": "constant", "reference.params": {"value": [0.0]}})
     np.testing.assert_allclose(d[:, :2], ref["robot.q"], atol=1e-12)
+
+
+def _cosim_process(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return subprocess.run([sys.executable, "-m", "cosim.cli", *args], capture_output=True, text=True,
+                          env=env, cwd=cwd)
+
+
+def test_command_line_process_ends_with_its_output_and_log_complete(tmp_path):
+    """The command line leaves through os._exit (no interpreter teardown): the summary must still
+    reach the pipe and the .rrd must be complete, and bad input still exits 2 with one line."""
+    p = _cosim_process("run", str(SCEN), "--t-end", "0.3", "--out", str(tmp_path), "-q", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "completed" in p.stdout and p.stdout.rstrip().splitlines()[-1].lstrip().startswith("log:")
+    files = list(tmp_path.glob("*.rrd"))
+    assert len(files) == 1
+    v = rerun_verify(files[0])
+    assert v.returncode == 0, v.stdout + v.stderr
+    t, _ = read_scalars(files[0], "/robot/q/1")
+    assert t.size == 301 and t[-1] == pytest.approx(0.3)
+    out = tmp_path / "bad"
+    p = _cosim_process("run", str(SCEN), "--set", "simulation.step=-1", "--out", str(out), cwd=tmp_path)
+    assert p.returncode == 2
+    assert p.stderr.count("\n") == 1 and "simulation.step" in p.stderr
+    assert not out.exists()
+
+
+def test_a_run_of_the_default_scenario_imports_neither_scipy_nor_control_nor_tqdm(tmp_path):
+    """Start-up time: these cost 0.3-1 s to import and a run of the Slotine-Li scenario needs none
+    of them (the progress bar is off without a terminal)."""
+    code = ("import sys; from cosim.cli import main; "
+            f"rc = main(['run', {str(SCEN)!r}, '--t-end', '0.1', '--out', {str(tmp_path)!r}]); "
+            "print(rc, *sorted(m for m in ('scipy', 'control', 'tqdm', 'rerun') if m in sys.modules))")
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split()[-2:] == ["0", "rerun"], p.stdout
