@@ -1,12 +1,15 @@
 """Rigid arms as Python blocks: D(q) q'' + C(q, q') q' + g(q) = tau (eq. 17).
 
 The same model exists as an FMU (``fmus/slotine_li_2link``); a scenario swaps one for the other by
-editing only the ``robot`` entry, and the two agree to integration accuracy (both RK4 with the
-input held over the step).
+editing only the ``robot`` entry. The block's step is the FMU's own C code
+(``fmus/slotine_li_2link/twolink.c``, RK4 with the input held over the step, loaded with ctypes),
+so the two agree to rounding; ``derivative`` stays the numpy model of
+:class:`~cosim.robots.SlotineLi2Link`, the independent yardstick the tests hold the C step to.
 """
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 from dataclasses import field
 
@@ -15,6 +18,7 @@ import numpy as np
 from ..block import Port, PythonBlock, params_dataclass
 from ..params import Vector
 from ..registry import register
+from ..robots import native
 from ..robots.twolink import SlotineLi2Link, SlotineLiParams
 
 
@@ -55,6 +59,22 @@ class SlotineLiArm(PythonBlock):
         self.model = SlotineLi2Link(SlotineLiParams(
             **{f.name: getattr(p, f.name) for f in dataclasses.fields(SlotineLiParams)}))
         self.substeps = p.n_substeps
+        self._bind_kernels()
+
+    def _bind_kernels(self) -> None:
+        """One ctypes call per step and one per output, on preallocated buffers: the 40
+        derivative evaluations of a step in numpy cost about 100 us, the C step about 1 us."""
+        lib = native.twolink_library()
+        self._theta = np.array(self.model.theta, dtype=float)
+        self._bx, self._bq, self._bdq, self._bu, self._bddq = (np.zeros(n) for n in (4, 2, 2, 2, 2))
+        ptr = lambda a: ctypes.c_void_p(a.ctypes.data)  # noqa: E731
+        self._rk4 = lib.twolink_rk4
+        self._acc = lib.twolink_acceleration
+        self._substeps_c = ctypes.c_int(self.substeps)
+        self._rk4_args = (ptr(self._theta), ptr(self._bu), self._substeps_c)
+        self._acc_args = (ptr(self._theta), ptr(self._bq), ptr(self._bdq), ptr(self._bu),
+                          ptr(self._bddq))
+        self._px = ptr(self._bx)
 
     def initial_state(self):
         return np.concatenate([self.params.q0, self.params.dq0])
@@ -63,9 +83,25 @@ class SlotineLiArm(PythonBlock):
         q, dq = x[:2], x[2:]
         return np.concatenate([dq, self.model.forward_dynamics(q, dq, u[0])])
 
+    def update(self, t, x, u, h):
+        """x at t + h: the FMU's RK4 step (twolink.c), ``substeps`` substeps, u held."""
+        self._bx[:] = x
+        self._bu[:] = u[0]
+        if self._rk4(*self._rk4_args, ctypes.c_double(h), self._px) != 0:
+            raise FloatingPointError(f"block '{self.name}': the state is not finite after the step "
+                                     f"from t = {t:g} (tau = {u[0]})")
+        return self._bx.copy()
+
+    def acceleration(self, q, dq, tau) -> np.ndarray:
+        """q'' = D(q)^-1 (tau - C(q, q') q'), by the C kernel."""
+        self._bq[:] = q
+        self._bdq[:] = dq
+        self._bu[:] = tau
+        self._acc(*self._acc_args)
+        return self._bddq.copy()
+
     def output(self, t, x, u):
-        q, dq = x[:2], x[2:]
-        return (q, dq, self.model.forward_dynamics(q, dq, u[0]))
+        return (x[:2], x[2:], self.acceleration(x[:2], x[2:], u[0]))
 
     def true_parameters(self):
         return {"theta": self.model.theta}

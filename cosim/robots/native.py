@@ -1,4 +1,5 @@
-"""The C kernels of ``fmus/serial_arm/arm_dynamics.c``, compiled on first use and bound by ctypes.
+"""The C kernels of ``fmus/serial_arm/arm_dynamics.c`` (and of ``fmus/slotine_li_2link/twolink.c``),
+compiled on first use and bound by ctypes.
 
 The shared library is built with ``cc -O2 -shared -fPIC -std=c99`` (``$CC`` overrides ``cc``)
 into ``$COSIM_FMU_CACHE`` (default ``~/.cache/cosim/native``), named by a hash of the sources and
@@ -24,6 +25,8 @@ from ..fmu_build import FMUS_DIR
 
 SOURCE_DIR = FMUS_DIR / "serial_arm"
 SOURCES = ("arm_dynamics.c", "arm_dynamics.h")
+TWOLINK_DIR = FMUS_DIR / "slotine_li_2link"
+TWOLINK_SOURCES = ("twolink.c", "twolink.h")
 MAX_DOF = 16
 GRAVITY, FRICTION = 1, 2            # the flags of arm_dynamics.h
 
@@ -46,28 +49,40 @@ def cache_dir() -> Path:
 
 def build(source_dir: Path = SOURCE_DIR) -> Path:
     """Compile the kernels if the cache has no library for these sources; return its path."""
+    return _compile("arm_dynamics", source_dir, SOURCES, "the arm dynamics kernels")
+
+
+def build_twolink(source_dir: Path = TWOLINK_DIR) -> Path:
+    """Compile ``fmus/slotine_li_2link/twolink.c`` (the two-link arm's dynamics and RK4 step, the
+    code its FMU runs) if the cache has no library for it; return its path."""
+    return _compile("twolink", source_dir, TWOLINK_SOURCES, "the two-link arm kernels")
+
+
+def _compile(stem: str, source_dir: Path, sources: tuple[str, ...], what: str) -> Path:
+    """Compile ``source_dir/stem.c`` into ``cache_dir()/stem-HASH.so``, HASH over ``sources`` and
+    the command, unless that file exists."""
     cc = shlex.split(os.environ.get("CC") or "cc")
     if not cc or shutil.which(cc[0]) is None:
-        raise BuildError(f"the arm dynamics kernels need a C compiler, and "
+        raise BuildError(f"{what} need a C compiler, and "
                          f"'{cc[0] if cc else ''}' was not found: install gcc or clang or set $CC")
     cmd = [*cc, "-O2", "-shared", "-fPIC", "-std=c99"]
     digest = hashlib.sha256(" ".join(cmd).encode())
     try:
-        for name in SOURCES:
+        for name in sources:
             digest.update(name.encode() + b"\0" + (source_dir / name).read_bytes())
     except OSError as exc:
-        raise BuildError(f"cannot read the arm dynamics sources in {source_dir}: {exc}") from None
+        raise BuildError(f"cannot read the sources of {what} in {source_dir}: {exc}") from None
     out_dir = cache_dir()
-    lib = out_dir / f"arm_dynamics-{digest.hexdigest()[:16]}.so"
+    lib = out_dir / f"{stem}-{digest.hexdigest()[:16]}.so"
     if lib.exists():
         return lib
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".arm_dynamics-", suffix=".so", dir=out_dir)
+        fd, tmp = tempfile.mkstemp(prefix=f".{stem}-", suffix=".so", dir=out_dir)
         os.close(fd)
     except OSError as exc:
         raise BuildError(f"cannot write to the native cache {out_dir}: {exc}") from None
-    full = cmd + [str(source_dir / "arm_dynamics.c"), "-o", tmp, "-lm"]
+    full = cmd + [str(source_dir / f"{stem}.c"), "-o", tmp, "-lm"]
     try:
         res = subprocess.run(full, capture_output=True, text=True)
     except OSError as exc:
@@ -75,7 +90,7 @@ def build(source_dir: Path = SOURCE_DIR) -> Path:
         raise BuildError(f"cannot run the C compiler {cc[0]!r}: {exc}") from None
     if res.returncode != 0:
         os.unlink(tmp)
-        raise BuildError(f"compiling the arm dynamics kernels failed ({' '.join(full)}):\n"
+        raise BuildError(f"compiling {what} failed ({' '.join(full)}):\n"
                          f"{res.stderr.strip() or res.stdout.strip()}")
     os.replace(tmp, lib)
     return lib
@@ -98,4 +113,13 @@ def library() -> ctypes.CDLL:
         getattr(lib, fn).restype = None
     lib.arm_forward_dynamics.restype = ctypes.c_int
     lib.arm_model_init.restype = ctypes.c_int
+    return lib
+
+
+@lru_cache(maxsize=1)
+def twolink_library() -> ctypes.CDLL:
+    """The loaded two-link kernels of ``twolink.c`` (built on first call)."""
+    lib = ctypes.CDLL(str(build_twolink()))
+    lib.twolink_acceleration.restype = None
+    lib.twolink_rk4.restype = ctypes.c_int
     return lib

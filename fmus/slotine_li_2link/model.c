@@ -1,32 +1,16 @@
 /* Slotine & Li two-link arm in the horizontal plane: D(q) ddq + C(q, dq) dq = tau (see README.md).
  * The state is the outputs q and dq themselves; RK4 with n_substeps substeps per communication
- * step, the input tau held over the step. */
+ * step, the input tau held over the step. The dynamics and the step are in twolink.c, which the
+ * Python block of the same arm runs too. */
 #include "cosim_model.h"
 
 #include <math.h>
 
-/* ddq = D(q)^-1 (tau - C(q, dq) dq), with D and C of eq. 17 in the linear parameters a1..a4. */
-static void acceleration(const ModelVars *v, const double q[2], const double dq[2],
-                         const double tau[2], double ddq[2]) {
-    const double c = cos(q[1]), s = sin(q[1]);
-    const double H11 = v->a1 + 2.0 * v->a3 * c + 2.0 * v->a4 * s;
-    const double H12 = v->a2 + v->a3 * c + v->a4 * s;
-    const double H22 = v->a2;
-    const double h = v->a3 * s - v->a4 * c;
-    /* b = tau - C dq with C = [[-h dq2, -h (dq1 + dq2)], [h dq1, 0]] */
-    const double b1 = tau[0] + h * dq[1] * dq[0] + h * (dq[0] + dq[1]) * dq[1];
-    const double b2 = tau[1] - h * dq[0] * dq[0];
-    /* D is symmetric positive definite (it is the inertia matrix), so det > 0: Cramer's rule. */
-    const double det = H11 * H22 - H12 * H12;
-    ddq[0] = (H22 * b1 - H12 * b2) / det;
-    ddq[1] = (H11 * b2 - H12 * b1) / det;
-}
+#include "twolink.h"
 
-/* x = (q1, q2, dq1, dq2); dx/dt = (dq, ddq). */
-static void derivative(const ModelVars *v, const double x[4], double dx[4]) {
-    dx[0] = x[2];
-    dx[1] = x[3];
-    acceleration(v, &x[0], &x[2], v->tau, &dx[2]);
+/* a1..a4 as the kernels of twolink.c take them */
+static void params(const ModelVars *v, double a[4]) {
+    a[0] = v->a1, a[1] = v->a2, a[2] = v->a3, a[3] = v->a4;
 }
 
 CosimStatus model_initialize(Model *m) {
@@ -51,28 +35,18 @@ CosimStatus model_initialize(Model *m) {
 
 CosimStatus model_step(Model *m, double t, double h) {
     ModelVars *v = &m->v;
-    double x[4] = {v->q[0], v->q[1], v->dq[0], v->dq[1]};
-    const double dt = h / v->n_substeps;
-    for (int k = 0; k < v->n_substeps; k++) {
-        double k1[4], k2[4], k3[4], k4[4], y[4];
-        derivative(v, x, k1);
-        for (int i = 0; i < 4; i++) y[i] = x[i] + 0.5 * dt * k1[i];
-        derivative(v, y, k2);
-        for (int i = 0; i < 4; i++) y[i] = x[i] + 0.5 * dt * k2[i];
-        derivative(v, y, k3);
-        for (int i = 0; i < 4; i++) y[i] = x[i] + dt * k3[i];
-        derivative(v, y, k4);
-        for (int i = 0; i < 4; i++) x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-    }
-    for (int i = 0; i < 4; i++)
-        if (!isfinite(x[i]))
-            return cosim_log(m, COSIM_ERROR, "the state is not finite after the step from t = %g "
-                             "(tau = [%g, %g])", t, v->tau[0], v->tau[1]);
+    double a[4], x[4] = {v->q[0], v->q[1], v->dq[0], v->dq[1]};
+    params(v, a);
+    if (twolink_rk4(a, v->tau, (int)v->n_substeps, h, x) != 0)
+        return cosim_log(m, COSIM_ERROR, "the state is not finite after the step from t = %g "
+                         "(tau = [%g, %g])", t, v->tau[0], v->tau[1]);
     v->q[0] = x[0], v->q[1] = x[1], v->dq[0] = x[2], v->dq[1] = x[3];
     return COSIM_OK;
 }
 
 void model_outputs(Model *m) {
     ModelVars *v = &m->v;
-    acceleration(v, v->q, v->dq, v->tau, v->ddq);
+    double a[4];
+    params(v, a);
+    twolink_acceleration(a, v->q, v->dq, v->tau, v->ddq);
 }

@@ -1,0 +1,72 @@
+"""The Slotine-Li arm as a Python block (cosim/plants/arms.py): its C step (twolink.c, the FMU's
+code) against classic RK4 of the block's own numpy model, and a blown-up step reported as such."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import cosim
+from cosim.block import PythonBlock
+from cosim.params import parse
+from cosim.plants.arms import SlotineLiArm
+
+H = 1e-3
+SCEN = Path(__file__).parents[2] / "scenarios" / "slotine_li_2link.toml"
+
+
+def arm(**params) -> SlotineLiArm:
+    return SlotineLiArm("robot", parse(SlotineLiArm.Params, params, "params"))
+
+
+def tau(t: float) -> np.ndarray:
+    return np.array([20.0 * np.sin(3.0 * t), -8.0 * np.cos(5.0 * t)])
+
+
+@pytest.mark.parametrize("params", [
+    {},
+    {"m1": 2.0, "me": 0.7, "delta_e": -0.4, "lce": 0.9, "n_substeps": 3, "q0": [0.4, -1.0], "dq0": [2.0, -3.0]},
+])
+def test_c_step_is_rk4_of_the_numpy_model(params):
+    """Two seconds of steps under a varying held torque: the C step and PythonBlock's RK4 of the
+    numpy derivative (SlotineLi2Link.forward_dynamics) follow the same arithmetic."""
+    blk = arm(**params)
+    x_c = x_py = blk.initial_state()
+    moved = worst = 0.0
+    for k in range(2000):
+        u = (tau(k * H),)
+        x_c = blk.update(k * H, x_c, u, H)
+        x_py = PythonBlock.update(blk, k * H, x_py, u, H)
+        moved = max(moved, float(np.abs(x_c).max()))
+        worst = max(worst, float(np.max(np.abs(x_c - x_py) / (1.0 + np.abs(x_py)))))
+    assert worst < 1e-12
+    assert moved > 1.0  # the arm really moved
+    q, dq, ddq = blk.output(2.0, x_c, (tau(2.0),))
+    np.testing.assert_array_equal(np.concatenate([q, dq]), x_c)
+    np.testing.assert_allclose(ddq, blk.model.forward_dynamics(q, dq, tau(2.0)), rtol=1e-13, atol=1e-12)
+
+
+def test_update_is_a_pure_function_of_its_arguments():
+    blk = arm()
+    x0 = np.array([0.1, 0.2, 0.3, 0.4])
+    u = (np.array([1.0, -1.0]),)
+    a = blk.update(0.0, x0, u, H)
+    b = blk.update(0.0, x0, u, H)
+    assert a is not b and np.array_equal(a, b)
+    np.testing.assert_array_equal(x0, [0.1, 0.2, 0.3, 0.4])
+    blk.update(0.0, a, (np.array([50.0, 9.0]),), H)  # shared buffers do not leak into results
+    np.testing.assert_array_equal(a, b)
+
+
+def test_a_non_finite_step_raises():
+    blk = arm()
+    with pytest.raises(FloatingPointError, match="not finite"):
+        blk.update(0.0, blk.initial_state(), (np.array([np.inf, 0.0]),), H)
+
+
+def test_unstable_loop_with_the_block_plant_is_a_divergence():
+    res = cosim.run(SCEN, step=0.05, log=False, overrides={"components.robot.block": "slotine_li_2link"})
+    assert res.status == "diverged", res.message
+    assert res.components["robot"] == "python slotine_li_2link"
