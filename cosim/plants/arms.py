@@ -62,19 +62,21 @@ class SlotineLiArm(PythonBlock):
         self._bind_kernels()
 
     def _bind_kernels(self) -> None:
-        """One ctypes call per step and one per output, on preallocated buffers: the 40
-        derivative evaluations of a step in numpy cost about 100 us, the C step about 1 us."""
+        """ctypes calls on preallocated buffers: the 40 derivative evaluations of a step in numpy
+        cost about 100 us, the C step a few."""
         lib = native.twolink_library()
         self._theta = np.array(self.model.theta, dtype=float)
-        self._bx, self._bq, self._bdq, self._bu, self._bddq = (np.zeros(n) for n in (4, 2, 2, 2, 2))
+        self._bx, self._bu, self._bddq = np.zeros(4), np.zeros(2), np.zeros(2)
         ptr = lambda a: ctypes.c_void_p(a.ctypes.data)  # noqa: E731
         self._rk4 = lib.twolink_rk4
         self._acc = lib.twolink_acceleration
-        self._substeps_c = ctypes.c_int(self.substeps)
-        self._rk4_args = (ptr(self._theta), ptr(self._bu), self._substeps_c)
-        self._acc_args = (ptr(self._theta), ptr(self._bq), ptr(self._bdq), ptr(self._bu),
-                          ptr(self._bddq))
-        self._px = ptr(self._bx)
+        pt, px, pu, pddq = ptr(self._theta), ptr(self._bx), ptr(self._bu), ptr(self._bddq)
+        self._acc_args = (pt, px, ctypes.c_void_p(px.value + 16), pu, pddq)
+        self._rk4_head = (pt, pu, ctypes.c_int(self.substeps))
+        self._rk4_tail = (px, None)          # update(): no ddq
+        self._step_tail = (px, pddq)         # advance(): ddq at the new state too
+        self._h = ctypes.c_double(0.0)
+        self._x_c = None    # the state advance() left in _bx, with its ddq in _bddq
 
     def initial_state(self):
         return np.concatenate([self.params.q0, self.params.dq0])
@@ -87,21 +89,46 @@ class SlotineLiArm(PythonBlock):
         """x at t + h: the FMU's RK4 step (twolink.c), ``substeps`` substeps, u held."""
         self._bx[:] = x
         self._bu[:] = u[0]
-        if self._rk4(*self._rk4_args, ctypes.c_double(h), self._px) != 0:
-            raise FloatingPointError(f"block '{self.name}': the state is not finite after the step "
-                                     f"from t = {t:g} (tau = {u[0]})")
+        self._x_c = None
+        self._call_rk4(t, h, self._rk4_tail)
         return self._bx.copy()
+
+    def _call_rk4(self, t, h, tail) -> None:
+        if self._h.value != h:
+            self._h = ctypes.c_double(h)
+        if self._rk4(*self._rk4_head, self._h, *tail) != 0:
+            raise FloatingPointError(f"block '{self.name}': the state is not finite after the step "
+                                     f"from t = {t:g} (tau = {self._bu})")
 
     def acceleration(self, q, dq, tau) -> np.ndarray:
         """q'' = D(q)^-1 (tau - C(q, q') q'), by the C kernel."""
-        self._bq[:] = q
-        self._bdq[:] = dq
+        self._bx[:2] = q
+        self._bx[2:] = dq
         self._bu[:] = tau
+        self._x_c = None
         self._acc(*self._acc_args)
         return self._bddq.copy()
 
     def output(self, t, x, u):
         return (x[:2], x[2:], self.acceleration(x[:2], x[2:], u[0]))
+
+    # The master's calls, specialised: advance() steps the state and computes the next ddq in one
+    # C call, and refresh() publishes them, instead of update() then output() (two calls, four
+    # copies). Same numbers: the same C functions on the same values.
+    def advance(self, t, H):
+        x = self.x
+        if x is not self._x_c:
+            self._bx[:] = x
+        self._bu[:] = self.u[0]
+        self._call_rk4(t, H, self._step_tail)
+        self.x = self._x_c = self._bx.copy()
+
+    def refresh(self, t):
+        x = self.x
+        if x is self._x_c:
+            self._vals[self._out_slice] = (x[:2], x[2:], self._bddq.copy())
+        else:
+            super().refresh(t)
 
     def true_parameters(self):
         return {"theta": self.model.theta}

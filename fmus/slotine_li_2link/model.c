@@ -5,6 +5,7 @@
 #include "cosim_model.h"
 
 #include <math.h>
+#include <stddef.h>
 
 #include "twolink.h"
 
@@ -37,7 +38,7 @@ CosimStatus model_step(Model *m, double t, double h) {
     ModelVars *v = &m->v;
     double a[4], x[4] = {v->q[0], v->q[1], v->dq[0], v->dq[1]};
     params(v, a);
-    if (twolink_rk4(a, v->tau, (int)v->n_substeps, h, x) != 0)
+    if (twolink_rk4(a, v->tau, (int)v->n_substeps, h, x, NULL) != 0)
         return cosim_log(m, COSIM_ERROR, "the state is not finite after the step from t = %g "
                          "(tau = [%g, %g])", t, v->tau[0], v->tau[1]);
     v->q[0] = x[0], v->q[1] = x[1], v->dq[0] = x[2], v->dq[1] = x[3];

@@ -26,7 +26,8 @@ static void derivative(const double a[4], const double tau[2], const double x[4]
     twolink_acceleration(a, &x[0], &x[2], tau, &dx[2]);
 }
 
-int twolink_rk4(const double a[4], const double tau[2], int n_substeps, double h, double x_io[4]) {
+int twolink_rk4(const double a[4], const double tau[2], int n_substeps, double h, double x_io[4],
+                double ddq[2]) {
     double x[4] = {x_io[0], x_io[1], x_io[2], x_io[3]};
     const double dt = h / n_substeps;
     for (int k = 0; k < n_substeps; k++) {
@@ -43,5 +44,6 @@ int twolink_rk4(const double a[4], const double tau[2], int n_substeps, double h
     for (int i = 0; i < 4; i++)
         if (!isfinite(x[i])) return -1;
     for (int i = 0; i < 4; i++) x_io[i] = x[i];
+    if (ddq) twolink_acceleration(a, &x[0], &x[2], tau, ddq);
     return 0;
 }

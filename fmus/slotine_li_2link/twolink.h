@@ -8,8 +8,10 @@
 void twolink_acceleration(const double a[4], const double q[2], const double dq[2],
                           const double tau[2], double ddq[2]);
 
-/* x = (q1, q2, dq1, dq2) advanced by h with tau held: classic RK4, n_substeps substeps. Returns 0,
- * or -1 if the state is not finite afterwards (x is then left unchanged). */
-int twolink_rk4(const double a[4], const double tau[2], int n_substeps, double h, double x[4]);
+/* x = (q1, q2, dq1, dq2) advanced by h with tau held: classic RK4, n_substeps substeps; then, if
+ * ddq is not NULL, the acceleration at the new state with tau (the arm's ddq output). Returns 0,
+ * or -1 if the state is not finite afterwards (x and ddq are then left unchanged). */
+int twolink_rk4(const double a[4], const double tau[2], int n_substeps, double h, double x[4],
+                double ddq[2]);
 
 #endif

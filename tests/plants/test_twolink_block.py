@@ -70,3 +70,24 @@ def test_unstable_loop_with_the_block_plant_is_a_divergence():
     res = cosim.run(SCEN, step=0.05, log=False, overrides={"components.robot.block": "slotine_li_2link"})
     assert res.status == "diverged", res.message
     assert res.components["robot"] == "python slotine_li_2link"
+
+
+def test_master_fast_path_equals_the_pure_functions():
+    """advance()/refresh() take one C call per step; they must give exactly what update() and
+    output() give, ddq included (the acceleration with the torque held over the last step)."""
+    from cosim.master import Master, Recorder
+    from cosim.results import MemorySink
+
+    blk = arm(q0=[0.2, -0.3], dq0=[1.0, 0.5])
+    mem = MemorySink()
+    m = Master([blk], [], H, constants={("robot", "tau"): [3.0, -1.5]})
+    rec = Recorder(["robot.q", "robot.dq", "robot.ddq"], [2, 2, 2], [mem], chunk=64)
+    m.run(0.5, recorder=rec)
+    t, data = mem.arrays(rec.width)
+    ref = arm(q0=[0.2, -0.3], dq0=[1.0, 0.5])
+    x, u, rows = ref.initial_state(), (np.array([3.0, -1.5]),), []
+    for k in range(t.size):
+        held = u if k else (np.zeros(2),)  # at t0 no torque has been held yet
+        rows.append(np.concatenate(ref.output(k * H, x, held)))
+        x = ref.update(k * H, x, u, H)
+    np.testing.assert_array_equal(data, np.array(rows))
