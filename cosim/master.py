@@ -32,6 +32,11 @@ from .block import Block, Port
 from .errors import AlgebraicLoopError, ConnectionError_, CosimError, DivergedError, RunError, ScenarioError
 
 
+# np.concatenate without the __array_function__ dispatch (NEP 18): the recorder's one copy per
+# step costs about 30 % less; the same function for plain arrays, which the outputs are.
+_concatenate = getattr(np.concatenate, "_implementation", np.concatenate)
+
+
 @dataclass(frozen=True)
 class Connection:
     """``src.port -> dst.port``; ``where`` locates it in the scenario for messages."""
@@ -331,7 +336,7 @@ class Master:
                 if recorder is not None and (k % record_every == 0 or k == n_steps):
                     i = recorder.n
                     rec_t[i] = t
-                    np.concatenate(rec_get(vals), out=rows[i])
+                    _concatenate(rec_get(vals), out=rows[i])
                     recorder.n = i = i + 1
                     if i == rec_n:
                         recorder.flush()
