@@ -6,9 +6,11 @@
 (a) the two-link FMU stepped 10,000 times through the master, against hand-written fmpy loops
     making the same FMI calls (fmpy's Python API, and raw ctypes calls with preallocated buffers);
     target master / fmpy loop <= 1.3.
+    The same arm as a Python block (cosim/plants/arms.py, the FMU's C step through ctypes) beside it.
 (b) the Slotine-Li scenario, 10 s at 1 kHz with logging to file, against the same closed loop
     written the python-control way (nlsys, interconnect, input_output_response); targets >= 50x
-    real time and >= 10x faster than python-control.
+    real time and >= 10x faster than python-control. The same scenario with the Python-block plant
+    (block = "slotine_li_2link"); target >= 20x real time (issue 6).
 (c) logging on against off; target <= 15 % overhead.
 (d) peak RSS of `cosim run` over one hour of simulated time at 1 kHz with logging, against a run
     six times shorter; target <= 500 MB and not growing with the run's length.
@@ -62,6 +64,11 @@ def bench_fmu_stepping(n=10_000, h=1e-3):
         m = Master([blk], [], h, constants={("robot", "tau"): [0.1, -0.1]})
         m.run(n * h)
 
+    def master_block_run():
+        from cosim.plants.arms import SlotineLiArm
+        m = Master([SlotineLiArm("robot")], [], h, constants={("robot", "tau"): [0.1, -0.1]})
+        m.run(n * h)
+
     def fmpy_loop():
         fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
                         instanceName="robot")
@@ -107,7 +114,7 @@ def bench_fmu_stepping(n=10_000, h=1e-3):
 
     rows = []
     for name, fn in (("master (FMUBlock)", master_run), ("fmpy loop (setReal/doStep/getReal)", fmpy_loop),
-                     ("raw ctypes loop (floor)", raw_loop)):
+                     ("raw ctypes loop (floor)", raw_loop), ("master (Python block, same arm)", master_block_run)):
         fn()  # warm up
         b, med = best(fn, 7)
         rows.append((name, b, med))
@@ -164,6 +171,8 @@ def bench_scenario(tmp: Path):
     rows = {}
     rows["log"] = best(lambda: cosim.run(SCENARIO, out_dir=tmp, keep=False), 5)
     rows["nolog"] = best(lambda: cosim.run(SCENARIO, log=False, keep=False), 5)
+    block = {"components.robot.block": "slotine_li_2link"}
+    rows["block"] = best(lambda: cosim.run(SCENARIO, out_dir=tmp, keep=False, overrides=block), 5)
     rows["python-control"] = best(python_control_loop, 2)
     # the same over 60 s: the per-step cost of logging without its fixed set-up (open, blueprint, close)
     rows["log60"] = best(lambda: cosim.run(SCENARIO, t_end=60.0, out_dir=tmp, keep=False), 3)
@@ -213,6 +222,9 @@ def main() -> None:
         log_b, nolog_b, pc_b = r["log"][0], r["nolog"][0], r["python-control"][0]
         print(f"    cosim run, logging to .rrd      {log_b:7.3f} s   {10 / log_b:6.1f}x real time")
         print(f"    cosim run, no logging           {nolog_b:7.3f} s   {10 / nolog_b:6.1f}x real time")
+        bl = r["block"][0]
+        print(f"    cosim run, Python-block plant, logging  {bl:7.3f} s   {10 / bl:6.1f}x real time  (target >= 20x: "
+              f"{'met' if 10 / bl >= 20 else 'NOT met'}; {bl / log_b:.2f} x the FMU plant's time)")
         print(f"    python-control (nlsys, interconnect, input_output_response)  {pc_b:7.3f} s "
               f"  {10 / pc_b:6.1f}x real time")
         print(f"    speed-up over python-control    {pc_b / log_b:6.1f}x  (target >= 10x: "
