@@ -6,8 +6,9 @@
     cosim fmu build [--out DIR] [--fmi 2|3]
     cosim blocks
 
-Exit codes: 0 done (a diverged closed loop is a result and is reported, unless --strict),
-2 invalid input (nothing was run, no file written), 1 failure while running.
+Exit codes: 0 done (a diverged closed loop or a run halted by a monitor is a result and is
+reported, unless --strict), 2 invalid input (nothing was run, no file written), 1 failure while
+running.
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ def _summary(res, out) -> None:
     import numpy as np
     m = res.metrics
     w = out.write
-    status = {"completed": "completed", "diverged": "DIVERGED", "failed": "FAILED"}.get(res.status, res.status)
+    status = {"completed": "completed", "diverged": "DIVERGED", "halted": "HALTED",
+              "failed": "FAILED"}.get(res.status, res.status)
     w(f"\n{res.scenario}: {status}" + (f": {res.message}" if res.message else "") + "\n")
     if "rms_e" in m:
         n = len(m["rms_e"])
@@ -46,10 +48,25 @@ def _summary(res, out) -> None:
         w(f"  {'max tracking error deg':<22}" + "".join(f"{math.degrees(x):12.4g}" for x in m["max_e"]) + "\n")
     if "max_tau" in m:
         w(f"  {'max |tau| N.m':<22}" + "".join(f"{x:12.4g}" for x in m["max_tau"]) + "\n")
+    if res.monitors:
+        _monitor_summary(res.monitors, w)
     w(f"  simulated {m['sim_time']:.6g} s in {m['wall_time']:.3f} s wall "
       f"({m['real_time_factor']:.1f}x real time, {m['steps']} steps)\n")
     if res.rrd:
         w(f"  log: {res.rrd}   (view: rerun {res.rrd})\n")
+
+
+def _monitor_summary(mons: dict, w) -> None:
+    w("  monitors\n")
+    width = max(len(n) for n in mons)
+    for name, r in mons.items():
+        if not r["violations"]:
+            what = "ok"
+        else:
+            v = r["violations"]
+            what = (f"{v} violation{'s' * (v != 1)} ({r['samples']} rows), first at t = {r['first']:.6g} s, "
+                    f"worst {r['worst']:.6g}" + (", still violated at the end" if r["open"] else ""))
+        w(f"    {name:<{width}}  {r['what']}{' (halt)' if r['halt'] else ''}: {what}\n")
 
 
 def cmd_run(a) -> int:
@@ -80,7 +97,7 @@ def cmd_run(a) -> int:
         if bar is not None:
             bar.close()
     _summary(res, sys.stdout)
-    if res.status == "diverged":
+    if res.status in ("diverged", "halted"):
         return EXIT_RUN if a.strict else EXIT_OK
     return EXIT_OK
 
@@ -147,7 +164,7 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--spawn", action="store_true", help="also open the Rerun viewer and stream to it")
     g.add_argument("--connect", metavar="URL", help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     r.add_argument("--no-log", action="store_true", help="write no .rrd file")
-    r.add_argument("--strict", action="store_true", help="exit 1 when the closed loop diverges")
+    r.add_argument("--strict", action="store_true", help="exit 1 when the closed loop diverges or a monitor halts the run")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
 

@@ -90,3 +90,16 @@ class DivergedError(RunError):
                  port: str | None = None):
         self.time, self.block, self.port = time, block, port
         super().__init__(message)
+
+
+class HaltedError(RunError):
+    """A monitor declared with ``halt = true`` was violated: the run stops at that step.
+
+    Raised by the master's recorder; ``cosim run`` reports it as a result ("monitor 'V' halted the
+    run at t = 1.23 s: ...") and keeps the log up to that row. ``row`` is the index of the
+    violating row in the chunk that was checked.
+    """
+
+    def __init__(self, message: str, *, time: float, monitor: str, row: int = 0):
+        self.time, self.monitor, self.row = time, monitor, row
+        super().__init__(message)

@@ -29,7 +29,8 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .block import Block, Port
-from .errors import AlgebraicLoopError, ConnectionError_, CosimError, DivergedError, RunError, ScenarioError
+from .errors import (AlgebraicLoopError, ConnectionError_, CosimError, DivergedError, HaltedError, RunError,
+                     ScenarioError)
 
 
 @dataclass(frozen=True)
@@ -61,7 +62,7 @@ class RunStats:
     steps: int = 0
     t_end: float = 0.0
     wall_time: float = 0.0
-    status: str = "completed"          # completed | diverged | failed | interrupted
+    status: str = "completed"          # completed | diverged | halted | failed | interrupted
     message: str = ""
 
 
@@ -84,6 +85,48 @@ class Recorder:
         self.data = np.empty((self.chunk, max(self.width, 1)))
         self.n = 0
         self.rows = 0
+        # Monitors (cosim.monitors.Monitors) are checked on the rows as they are flushed, and
+        # every scan_rows rows when one of them may halt the run; the master calls reached()
+        # whenever n reaches stop.
+        self.monitors: Any = None
+        self.halting = True
+        self.scan_rows = self.chunk
+        self.scanned = 0
+        self.stop = self.chunk
+
+    def set_monitors(self, monitors: Any, scan_rows: int) -> None:
+        self.monitors = monitors
+        self.scan_rows = max(1, min(int(scan_rows), self.chunk)) if monitors.halts else self.chunk
+        self.stop = self.scan_rows
+
+    def _scan(self) -> HaltedError | None:
+        """Check the monitors on the rows not checked yet; a halt drops the rows after its row."""
+        m, a, n = self.monitors, self.scanned, self.n
+        if m is None or a >= n:
+            return None
+        halt = m.scan(self.t[a:n], self.data[a:n, :self.width], self.halting)
+        if halt is not None:
+            self.n = n = a + halt.row + 1
+        self.scanned = n
+        return halt
+
+    def reached(self) -> int:
+        """Called by the master when ``n`` reaches ``stop``: a full chunk is flushed, else the
+        monitors check the new rows. Returns the next ``stop``."""
+        if self.n >= self.chunk:
+            self.flush()
+        else:
+            halt = self._scan()
+            if halt is not None:
+                self.flush(halt)
+        self.stop = min(self.n + self.scan_rows, self.chunk)
+        return self.stop
+
+    def check_halt(self) -> None:
+        """Check the monitors on the rows buffered; raise (after flushing) if one halts the run."""
+        halt = self._scan()
+        if halt is not None:
+            self.flush(halt)
 
     def column(self, name: str) -> slice:
         i = self.names.index(name)
@@ -107,19 +150,25 @@ class Recorder:
         sig = self.names[int(np.searchsorted(self.offsets, col, side="right")) - 1]
         return float(self.t[i]), sig, _beyond_text(d[i, col], bound)
 
-    def flush(self) -> None:
+    def flush(self, halt: HaltedError | None = None) -> None:
+        if halt is None:
+            halt = self._scan()
         n = self.n
         if n:
             t, d = self.t[:n], self.data[:n, :self.width]
             hit = self.first_beyond(self.bound) if self.bound is not None else None
+            if hit and halt is not None and hit[0] <= halt.time:
+                halt = None  # it diverged first (or at the same row): that is the result
             for s in self.sinks:
                 s.write(t, d)
             self.rows += n
-            self.n = 0
+            self.n = self.scanned = 0
             if hit:
                 tb, sig, what = hit
                 b, p = sig.split(".", 1)
                 raise DivergedError(f"diverged at t = {tb:.6g} s: {sig} {what}", time=tb, block=b, port=p)
+        if halt is not None:
+            raise halt
 
     def close(self) -> None:
         """Flush what is buffered; the sinks are closed by whoever opened them."""
@@ -302,6 +351,7 @@ class Master:
         k = 0
         t = t0
         started: list[Block] = []
+        halted: HaltedError | None = None
         if recorder is not None:
             recorder.bound = diverge_bound
         errstate = np.errstate(over="ignore", invalid="ignore", divide="ignore")  # divergence is a result
@@ -316,7 +366,7 @@ class Master:
             if recorder is not None:
                 rows = [recorder.data[i, :recorder.width] for i in range(recorder.chunk)]
                 rec_t = recorder.t
-                rec_n = recorder.chunk
+                rec_stop = recorder.stop
             # stop a blown-up loop within 0.1 s of simulated time (the exact time comes from the rows)
             check_every = max(1, min(check_every, int(0.1 / h)))
             next_check = 0
@@ -333,8 +383,8 @@ class Master:
                     rec_t[i] = t
                     np.concatenate(rec_get(vals), out=rows[i])
                     recorder.n = i = i + 1
-                    if i == rec_n:
-                        recorder.flush()
+                    if i == rec_stop:
+                        rec_stop = recorder.reached()
                 if k >= next_check or k == n_steps:
                     self._check(t, check_slots, diverge_bound)
                     next_check = k + check_every
@@ -349,9 +399,17 @@ class Master:
                 if k >= next_progress:
                     progress(t1)  # type: ignore[misc]
                     next_progress = k + progress_every
+            if recorder is not None:
+                recorder.check_halt()  # the rows of the last chunk
             stats.status = "completed"
+        except HaltedError as exc:
+            halted = exc
+            stats.status, stats.message = "halted", str(exc)
         except DivergedError as exc:
             stats.status, stats.message = "diverged", self._earliest(recorder, diverge_bound, str(exc))
+            halted = self._halted_first(recorder, diverge_bound, exc.time)
+            if halted is not None:
+                stats.status, stats.message = "halted", str(halted)
         except KeyboardInterrupt:
             stats.status, stats.message = "interrupted", f"interrupted at t = {t:.6g} s"
             raise
@@ -377,10 +435,13 @@ class Master:
         finally:
             errstate.__exit__(None, None, None)
             stats.steps, stats.t_end = k, t
+            if halted is not None:  # the run ends at the violating row (the steps after it are dropped)
+                stats.t_end, stats.steps = halted.time, int(round((halted.time - t0) / h))
             stats.wall_time = _time.perf_counter() - wall0
             try:
                 if recorder is not None:
                     recorder.bound = None  # checked above; now just hand the last rows over
+                    recorder.halting = False
                     recorder.close()
             finally:
                 for b in reversed(started):
@@ -430,6 +491,21 @@ class Master:
             if not m < bound:
                 return f"{b}.{p} {_beyond_text(m, bound)}"
         return ""
+
+    @staticmethod
+    def _halted_first(recorder: Recorder | None, bound: float, t_div: float) -> HaltedError | None:
+        """After a divergence found between flushes: a halting monitor that fired earlier in the
+        rows not yet checked is the result instead. Flushes those rows either way."""
+        if recorder is None or recorder.monitors is None:
+            return None
+        hit = recorder.first_beyond(bound)
+        t_div = hit[0] if hit else t_div
+        recorder.bound = None
+        try:
+            recorder.check_halt()
+        except HaltedError as exc:
+            return exc if exc.time < t_div else None
+        return None
 
     @staticmethod
     def _earliest(recorder: Recorder | None, bound: float, message: str) -> str:

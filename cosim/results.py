@@ -79,13 +79,27 @@ class MetricsSink:
         return out
 
 
+@dataclass(frozen=True)
+class Event:
+    """Something that happened during a run, at simulated time ``t``: ``source`` is who reports
+    it (a monitor's name, a block), ``kind`` what it is ("violation", "violation_end", ...) and
+    ``message`` one line for people. The same text goes to the Rerun log's ``/events``."""
+
+    t: float
+    source: str
+    kind: str
+    message: str
+
+
 @dataclass
 class Result:
     """A finished (or stopped) run.
 
     ``result.time`` is (N,); ``result["block.port"]`` is (N, size) for every output port;
     ``result.metrics`` holds rms_e, max_e, max_tau (per joint), wall_time and real_time_factor;
-    ``result.status`` is "completed", "diverged" or "failed", with ``result.message``.
+    ``result.status`` is "completed", "diverged", "halted" (by a monitor) or "failed", with
+    ``result.message``; ``result.events`` lists the :class:`Event` of the run in time order and
+    ``result.monitors`` the counts of each monitor (see :mod:`cosim.monitors`).
     """
 
     scenario: str
@@ -98,6 +112,8 @@ class Result:
     rrd: Path | None = None
     roles: dict[str, str] = field(default_factory=dict)
     components: dict[str, str] = field(default_factory=dict)   # name -> what it was
+    events: list[Event] = field(default_factory=list)
+    monitors: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def __getitem__(self, name: str) -> np.ndarray:
         try:

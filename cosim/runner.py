@@ -17,7 +17,7 @@ import numpy as np
 from .block import Block
 from .errors import ScenarioError
 from .master import Master, Recorder, RunStats
-from .results import MemorySink, MetricsSink, Result
+from .results import Event, MemorySink, MetricsSink, Result
 from .scenario import Scenario, build_block, load
 
 
@@ -50,6 +50,9 @@ def build(scn: Scenario) -> Built:
             b.close()
         raise
     roles = _roles(scn, master)
+    if scn.monitors:
+        from . import monitors
+        monitors.check_ports(scn.monitors, [n for n, _ in master.signals()], scn.file)
     theta_true, theta_names, fk, frames = _extras(scn, master, roles)
     return Built(scn, blocks, master, roles, theta_true, fk, theta_names, frames)
 
@@ -194,6 +197,18 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
     do_log = scn.logging.enabled if log is None else log
     rrd: Path | None = None
     rlog = None
+    events: list[Event] = []
+    mons = None
+    if scn.monitors:
+        from .monitors import HALT_SCAN_ROWS, Monitors
+
+        def emit(ev: Event, level: str) -> None:
+            events.append(ev)
+            if rlog is not None:
+                rlog.event(ev.t, ev.message, level)
+
+        mons = Monitors(scn.monitors, col, emit)
+        recorder.set_monitors(mons, HALT_SCAN_ROWS)
     try:
         if do_log or spawn or connect:
             rrd = default_rrd_path(scn, out_dir) if do_log else None
@@ -227,4 +242,5 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
     t, data = mem.arrays(recorder.width) if mem else (np.zeros(0), np.zeros((0, recorder.width)))
     return Result(scenario=scn.name, time=t, data=data, columns=col, metrics=m, status=stats.status,
                   message=stats.message, rrd=rrd, roles=dict(r),
-                  components={b.name: describe_block(b) for b in built.blocks})
+                  components={b.name: describe_block(b) for b in built.blocks},
+                  events=events, monitors=mons.report() if mons is not None else {})

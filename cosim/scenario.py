@@ -52,7 +52,8 @@ from .errors import BuildError, RobotModelError, ScenarioError, UserError
 from .master import Connection
 from .params import Vector, convert, parse
 
-TOP_KEYS = {"scenario", "simulation", "components", "controller", "reference", "connections", "logging"}
+TOP_KEYS = {"scenario", "simulation", "components", "controller", "reference", "connections", "logging",
+            "monitors"}
 COMPONENT_KEYS = {"fmu", "block", "generator", "params", "rate", "inputs", "ports", "fmi_version", "description",
                   "robot"}
 SIM_KEYS = {"t_end", "step", "t_start", "diverge_bound"}
@@ -102,6 +103,7 @@ class Scenario:
     components: list[ComponentSpec]
     connections: list[Connection]
     logging: LoggingSpec
+    monitors: list = field(default_factory=list)   # cosim.monitors.MonitorSpec
 
     @property
     def file(self) -> str:
@@ -255,9 +257,12 @@ def load(path: str | Path, overrides: dict[str, Any] | None = None, *,
     if log.chunk_rows is not None and log.chunk_rows < 1:
         raise _err("chunk_rows must be >= 1", f, "logging.chunk_rows")
 
+    from . import monitors
+    mons = monitors.parse(data.get("monitors"), f)
+
     return Scenario(path=path, name=name, description=description, text=text, t_end=t_end_v,
                     step=step_v, t_start=t_start, diverge_bound=bound, components=comps,
-                    connections=conns, logging=log)
+                    connections=conns, logging=log, monitors=mons)
 
 
 def _component(name: str, where: str, tbl: Any, path: Path, f: str) -> ComponentSpec:
