@@ -425,6 +425,9 @@ class Master:
                 stats.message = (self._earliest(recorder, diverge_bound,
                                                 f"diverged at t = {t:.6g} s: {beyond or exc}")
                                  + (f" (then {exc})" if isinstance(exc, CosimError) else f" (then {who} failed: {exc})"))
+                halted = self._halted_first(recorder, diverge_bound, t)
+                if halted is not None:
+                    stats.status, stats.message = "halted", str(halted)
             elif isinstance(exc, CosimError):
                 stats.status, stats.message = "failed", str(exc)
                 raise

@@ -54,6 +54,11 @@ def sub(old, new):
     return f
 
 
+def monitors(*bodies):
+    """BASE with [[monitors]] tables of the given bodies."""
+    return sub("[logging]", "".join(f"[[monitors]]\n{b}\n" for b in bodies) + "[logging]")
+
+
 def full(text):
     return lambda _: text
 
@@ -106,6 +111,35 @@ CASES = [
      ["controller.rate", "whole number >= 1"]),
     ("logging-every", sub('dir = "runs"', 'dir = "runs"\nevery = 0'), ["logging.every", ">= 1"]),
     ("logging-role", sub('dir = "runs"', 'dir = "runs"\nq = "robot.angle"'), ["logging.q", "no output port"]),
+    ("monitor-unknown-port", monitors('port = "controller.W"\ncheck = "finite"'),
+     ["monitors[0].port", "no output port 'controller.W'", "controller.tau"]),
+    ("monitor-port-syntax", monitors('port = "tau"\ncheck = "finite"'),
+     ["monitors[0].port", 'expected an output port "block.port"']),
+    ("monitor-unknown-check", monitors('port = "controller.tau"\ncheck = "decreasing"'),
+     ["monitors[0].check", "unknown check 'decreasing'", "non_increasing"]),
+    ("monitor-missing-check", monitors('port = "controller.tau"'),
+     ["monitors[0].check", "missing 'check'"]),
+    ("monitor-missing-bound", monitors('port = "controller.tau"\ncheck = "abs_below"'),
+     ["monitors[0].bound", "missing 'bound'", "abs_below"]),
+    ("monitor-bound-type", monitors('port = "controller.tau"\ncheck = "norm_below"\nbound = "big"'),
+     ["monitors[0].bound", "expected a number > 0"]),
+    ("monitor-bound-negative", monitors('port = "controller.tau"\ncheck = "norm_below"\nbound = -1'),
+     ["monitors[0].bound", "must be > 0"]),
+    ("monitor-bound-not-applicable", monitors('port = "controller.tau"\ncheck = "finite"\nbound = 1'),
+     ["monitors[0].bound", "applies to abs_below and norm_below only"]),
+    ("monitor-tol-negative", monitors('port = "controller.tau"\ncheck = "non_increasing"\ntol = -1e-6'),
+     ["monitors[0].tol", "must be >= 0"]),
+    ("monitor-halt-type", monitors('port = "controller.tau"\ncheck = "finite"\nhalt = 1'),
+     ["monitors[0].halt", "expected true or false"]),
+    ("monitor-unknown-key", monitors('port = "controller.tau"\ncheck = "finite"\nlevel = 2'),
+     ["monitors[0].level", "unknown key"]),
+    ("monitor-second-bad", monitors('port = "controller.tau"\ncheck = "finite"',
+                                    'port = "robot.q"\ncheck = "abs_below"\nbound = [1, 2]'),
+     ["monitors[1].bound", "expected a number > 0"]),
+    ("monitor-duplicate-name", monitors(*['name = "a"\nport = "robot.q"\ncheck = "finite"'] * 2),
+     ["monitors[1].name", "duplicate monitor name 'a'"]),
+    ("monitors-not-an-array", sub("[simulation]", "monitors = 3\n[simulation]"),
+     ["monitors", "expected an array of tables [[monitors]]"]),
     ("fmu-not-an-fmu", sub('block = "slotine_li_2link"', 'fmu = "notes.fmu"'),
      ["components.robot.fmu", "not an FMU"]),
     ("fmu-missing", sub('block = "slotine_li_2link"', 'fmu = "missing.fmu"'),
