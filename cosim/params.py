@@ -2,8 +2,10 @@
 
 A block's ``Params`` is a frozen dataclass whose fields are annotated with ``float``, ``int``,
 ``bool``, ``str``, ``Vector`` (a 1-D float array) or ``Matrix`` (a 2-D float array), optionally
-``| None``. :func:`parse` turns a TOML table into an instance and reports the first problem with the
-field path, e.g. ``components.controller.params.Lambda: expected a number or a list of numbers``.
+``| None``, or a class of the block's own with ``from_toml(value, where, file)`` and a
+``description``. :func:`parse` turns a TOML table into an instance and reports the first problem
+with the field path, e.g. ``components.controller.params.Lambda: expected a number or a list of
+numbers``.
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ def _is_number(v: Any) -> bool:
 
 
 def _describe(tp: Any) -> str:
+    if isinstance(getattr(tp, "description", None), str):
+        return tp.description
     if get_origin(tp) in (Union, types.UnionType):
         args = [a for a in get_args(tp) if a is not type(None)]
         return f"{_describe(args[0])} (optional)"
@@ -40,6 +44,8 @@ def _describe(tp: Any) -> str:
 def convert(value: Any, tp: Any, where: str, file: str | None) -> Any:
     """Convert one TOML value to the annotated type, or raise ScenarioError naming ``where``."""
     origin = get_origin(tp)
+    if hasattr(tp, "from_toml"):  # a type of a block's own (a class with from_toml and description)
+        return tp.from_toml(value, where, file)
     if origin in (Union, types.UnionType):
         args = [a for a in get_args(tp) if a is not type(None)]
         if value is None:

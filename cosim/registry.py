@@ -21,6 +21,7 @@ _BUILTIN_MODULES = (
     "cosim.plants",
     "cosim.trajectories",
     "cosim.signals",
+    "cosim.lti",
     "controllers",
 )
 _loaded = False

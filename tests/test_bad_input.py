@@ -59,6 +59,11 @@ def monitors(*bodies):
     return sub("[logging]", "".join(f"[[monitors]]\n{b}\n" for b in bodies) + "[logging]")
 
 
+def lti(params):
+    """BASE with an lti block of these parameters."""
+    return sub("[reference]", f'[components.f]\nblock = "lti"\nparams = {{ {params} }}\n[reference]')
+
+
 def full(text):
     return lambda _: text
 
@@ -140,6 +145,24 @@ CASES = [
      ["monitors[1].name", "duplicate monitor name 'a'"]),
     ("monitors-not-an-array", sub("[simulation]", "monitors = 3\n[simulation]"),
      ["monitors", "expected an array of tables [[monitors]]"]),
+    ("lti-improper", lti("num = [1.0, 0.0, 0.0], den = [1.0, 1.0]"),
+     ["components.f.params.num", "improper (not realisable)"]),
+    ("lti-den-zero", lti("num = [1.0], den = [0.0]"), ["components.f.params.den", "den is zero"]),
+    ("lti-num-type", lti('num = "s + 1", den = [1.0, 1.0]'), ["components.f.params.num", "expected coefficients"]),
+    ("lti-channels", lti("num = [[1.0], [1.0], [1.0]], den = [[1.0, 1.0], [1.0, 2.0]]"),
+     ["components.f.params.num", "3 polynomials but den has 2"]),
+    ("lti-not-square", lti("A = [[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]], B = [[1.0], [1.0]], C = [[1.0, 1.0]]"),
+     ["components.f.params.A", "A must be square, got 2 x 3"]),
+    ("lti-ragged", lti("A = [[1.0, 2.0], [3.0]], B = [[1.0], [1.0]], C = [[1.0, 1.0]]"),
+     ["components.f.params.A", "rows of different lengths"]),
+    ("lti-b-rows", lti("A = [[0.0, 1.0], [-1.0, -1.0]], B = [[1.0]], C = [[1.0, 0.0]]"),
+     ["components.f.params.B", "B must have 2 rows"]),
+    ("lti-d-size", lti("A = [[-1.0]], B = [[1.0]], C = [[1.0]], D = [[1.0, 1.0]]"),
+     ["components.f.params.D", "D must be 1 x 1"]),
+    ("lti-both-forms", lti("num = [1.0], den = [1.0, 1.0], A = [[-1.0]]"),
+     ["components.f.params.num", "both given"]),
+    ("lti-x0-size", lti("A = [[-1.0]], B = [[1.0]], C = [[1.0]], x0 = [1.0, 2.0]"),
+     ["components.f.params.x0", "x0 must have 1 entries"]),
     ("fmu-not-an-fmu", sub('block = "slotine_li_2link"', 'fmu = "notes.fmu"'),
      ["components.robot.fmu", "not an FMU"]),
     ("fmu-missing", sub('block = "slotine_li_2link"', 'fmu = "missing.fmu"'),
