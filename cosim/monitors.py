@@ -172,6 +172,28 @@ class _Monitor:
         self.worst = -math.inf       # the largest checked value in violation
         self.events = 0
 
+    def all_ok(self, x: np.ndarray) -> bool:
+        """Whether no row violates: a few whole-chunk reductions, the common case."""
+        s = self.spec
+        with np.errstate(invalid="ignore", over="ignore"):
+            if s.check == "abs_below":
+                return bool(x.max() <= s.bound and x.min() >= -s.bound)
+            if s.check == "norm_below":
+                return bool(np.einsum("ij,ij->i", x, x).max() <= s.bound * s.bound)
+            if s.check == "finite":
+                return bool(np.isfinite(x.sum()))  # inf - inf and NaN both give NaN
+            if self.prev is None:
+                inc, before = x[1:] - x[:-1], x[:-1]
+            else:
+                inc, before = np.diff(x, axis=0, prepend=self.prev[None, :]), None
+            if s.rtol:
+                if before is None:
+                    before = np.vstack([self.prev[None, :], x[:-1]])
+                ok = bool((inc <= s.tol + s.rtol * np.abs(before)).all())
+            else:
+                ok = bool(inc.max(initial=-math.inf) <= s.tol)
+            return ok and bool(np.isfinite(x.sum()))  # the first row ever has only to be finite
+
     def measure(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """(bad, value, allowed) per row, without changing the state: value is what is compared
         (|x|, ||x||, the increase), allowed its limit for non_increasing (the bound otherwise)."""
@@ -228,7 +250,15 @@ class Monitors:
         n = len(t)
         if not n:
             return None
-        found = [(m, *m.measure(data[:, m.cols])) for m in self.monitors]
+        found = []
+        for m in self.monitors:
+            x = data[:, m.cols]
+            if not m.active and m.all_ok(x):
+                m.prev = x[-1].copy()  # nothing to report in these rows
+            else:
+                found.append((m, *m.measure(x)))
+        if not found:
+            return None
         stop = None
         if halting:
             for m, bad, v, a in found:
