@@ -283,7 +283,7 @@ class LTI(PythonBlock):
         self.inputs = (Port("u", m),)
         self.outputs = (Port("y", q),)
         self._ft = bool(np.any(self.D))
-        self.feedthrough = {"y": ("u",)} if self._ft else {}
+        self.feedthrough = {"y": ("u",) if self._ft else ()}
         self._H: float | None = None
         self.Ad = self.Bd = None
 

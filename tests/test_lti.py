@@ -111,7 +111,16 @@ def test_sine_steady_state_is_control_frequency_response(tmp_path, w):
 
 def test_feedthrough_only_with_d_and_rate(tmp_path):
     f = LTI("f", LTI.Params(num=(np.array([1.0]),), den=(np.array([1.0, 1.0]),)))
-    assert f.feedthrough == {} and f.A.shape == (1, 1)
+    assert f.feedthrough == {"y": ()} and not f.feedthrough_outputs and f.A.shape == (1, 1)
+    # in a feedback loop: strictly proper breaks the loop, D != 0 closes an algebraic one
+    from cosim.errors import AlgebraicLoopError
+    from cosim.master import Connection, Master
+    from cosim.signals import Gain
+    loop = [Connection.parse("f.y -> k.u"), Connection.parse("k.y -> f.u")]
+    Master([f, Gain("k", Gain.Params(k=np.array([-1.0])))], loop, H)
+    lead = LTI("f", LTI.Params(num=(np.array([1.0, 2.0]),), den=(np.array([1.0, 10.0]),)))
+    with pytest.raises(AlgebraicLoopError, match="f.u -> f.y"):
+        Master([lead, Gain("k", Gain.Params(k=np.array([-1.0])))], loop, H)
     g = LTI("g", LTI.Params(num=(np.array([2.0]),), den=(np.array([1.0]),), n=3))
     assert g.feedthrough == {"y": ("u",)} and g.A.shape == (0, 0) and g.inputs[0].size == 3
     # a static gain as an lti passes u through at the same instant, like the gain block
