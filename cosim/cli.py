@@ -64,8 +64,9 @@ def _monitor_summary(mons: dict, w) -> None:
             what = "ok"
         else:
             v = r["violations"]
-            what = (f"{v} violation{'s' * (v != 1)} ({r['samples']} rows), first at t = {r['first']:.6g} s, "
-                    f"worst {r['worst']:.6g}" + (", still violated at the end" if r["open"] else ""))
+            n = r["samples"]
+            what = (f"{v} violation{'s' * (v != 1)} ({n} row{'s' * (n != 1)}), first at t = {r['first']:.6g} s, "
+                    f"worst {r['worst']:.6g}" + (", still violated when the run ended" if r["open"] else ""))
         w(f"    {name:<{width}}  {r['what']}{' (halt)' if r['halt'] else ''}: {what}\n")
 
 
@@ -117,6 +118,8 @@ def cmd_check(a) -> int:
             print(f"  {b.name:<12} {b.kind:<7} rate {b.rate}  in: "
                   f"{', '.join(f'{p.name}[{p.size}]' for p in b.inputs) or '-'}  out: "
                   f"{', '.join(f'{p.name}[{p.size}]' for p in b.outputs) or '-'}")
+        for mon in scn.monitors:
+            print(f"  monitor {mon.name}: {mon.describe()}{' (halts the run)' if mon.halt else ''}")
     finally:
         for b in built.blocks:
             b.close()
