@@ -6,9 +6,9 @@
     cosim fmu build [--out DIR] [--fmi 2|3]
     cosim blocks
 
-Exit codes: 0 done (a diverged closed loop is a result and is reported, unless --strict),
-2 invalid input (nothing was run, no file written), 1 failure while running, 130 / 143 stopped
-by SIGINT / SIGTERM (at the next step, with the log flushed and closed).
+Exit codes: 0 done (a diverged closed loop or a run halted by a monitor is a result and is
+reported, unless --strict), 2 invalid input (nothing was run, no file written), 1 failure while
+running, 130 / 143 stopped by SIGINT / SIGTERM (at the next step, with the log flushed and closed).
 """
 
 from __future__ import annotations
@@ -88,7 +88,8 @@ def _summary(res, out) -> None:
     import numpy as np
     m = res.metrics
     w = out.write
-    status = {"completed": "completed", "diverged": "DIVERGED", "failed": "FAILED"}.get(res.status, res.status)
+    status = {"completed": "completed", "diverged": "DIVERGED", "halted": "HALTED",
+              "failed": "FAILED"}.get(res.status, res.status)
     w(f"\n{res.scenario}: {status}" + (f": {res.message}" if res.message else "") + "\n")
     if "rms_e" in m:
         n = len(m["rms_e"])
@@ -97,10 +98,26 @@ def _summary(res, out) -> None:
         w(f"  {'max tracking error deg':<22}" + "".join(f"{math.degrees(x):12.4g}" for x in m["max_e"]) + "\n")
     if "max_tau" in m:
         w(f"  {'max |tau| N.m':<22}" + "".join(f"{x:12.4g}" for x in m["max_tau"]) + "\n")
+    if res.monitors:
+        _monitor_summary(res.monitors, w)
     w(f"  simulated {m['sim_time']:.6g} s in {m['wall_time']:.3f} s wall "
       f"({m['real_time_factor']:.1f}x real time, {m['steps']} steps)\n")
     if res.rrd:
         w(f"  log: {res.rrd}   (view: rerun {res.rrd})\n")
+
+
+def _monitor_summary(mons: dict, w) -> None:
+    w("  monitors\n")
+    width = max(len(n) for n in mons)
+    for name, r in mons.items():
+        if not r["violations"]:
+            what = "ok"
+        else:
+            v = r["violations"]
+            n = r["samples"]
+            what = (f"{v} violation{'s' * (v != 1)} ({n} row{'s' * (n != 1)}), first at t = {r['first']:.6g} s, "
+                    f"worst {r['worst']:.6g}" + (", still violated when the run ended" if r["open"] else ""))
+        w(f"    {name:<{width}}  {r['what']}{' (halt)' if r['halt'] else ''}: {what}\n")
 
 
 def cmd_run(a) -> int:
@@ -135,7 +152,7 @@ def cmd_run(a) -> int:
         if bar is not None:
             bar.close()
     _summary(res, sys.stdout)
-    if res.status == "diverged":
+    if res.status in ("diverged", "halted"):
         return EXIT_RUN if a.strict else EXIT_OK
     return EXIT_OK
 
@@ -165,6 +182,8 @@ def cmd_check(a) -> int:
                 print(f"  {'':<12} DefaultExperiment: " + ", ".join(f"{names[k]} {v:g}" for k, v in de.items()))
             for var, why in getattr(b, "ignored", {}).items():
                 print(f"  {'':<12} not a port: {var}: {why}")
+        for mon in scn.monitors:
+            print(f"  monitor {mon.name}: {mon.describe()}{' (halts the run)' if mon.halt else ''}")
     finally:
         for b in built.blocks:
             b.close()
@@ -217,7 +236,8 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--spawn", action="store_true", help="also open the Rerun viewer and stream to it")
     g.add_argument("--connect", metavar="URL", help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     r.add_argument("--no-log", action="store_true", help="write no .rrd file")
-    r.add_argument("--strict", action="store_true", help="exit 1 when the closed loop diverges")
+    r.add_argument("--strict", action="store_true",
+                   help="exit 1 when the closed loop diverges or a monitor halts the run")
     r.add_argument("--isolate", action="store_true",
                    help="run every FMU in a child process (as isolate = true on each FMU component)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")

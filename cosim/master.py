@@ -30,8 +30,8 @@ import numpy as np
 
 from . import guard
 from .block import Block, Port
-from .errors import (AlgebraicLoopError, ConnectionError_, CosimError, DivergedError, FMUError, RunError,
-                     RunInterrupted, ScenarioError, StepRejected)
+from .errors import (AlgebraicLoopError, ConnectionError_, CosimError, DivergedError, FMUError, HaltedError,
+                     RunError, RunInterrupted, ScenarioError, StepRejected)
 from .results import Event
 
 
@@ -69,7 +69,7 @@ class RunStats:
     steps: int = 0
     t_end: float = 0.0
     wall_time: float = 0.0
-    status: str = "completed"          # completed | diverged | failed | interrupted
+    status: str = "completed"          # completed | diverged | halted | failed | interrupted
     message: str = ""
 
 
@@ -92,6 +92,55 @@ class Recorder:
         self.data = np.empty((self.chunk, max(self.width, 1)))
         self.n = 0
         self.rows = 0
+        # Monitors (cosim.monitors.Monitors) are checked on the rows as they are flushed, and
+        # every scan_rows rows when one of them may halt the run; the master calls reached()
+        # whenever n reaches stop.
+        self.monitors: Any = None
+        self.halting = True
+        self.scan_rows = self.chunk
+        self.scanned = 0
+        self.stop = self.chunk
+
+    def set_monitors(self, monitors: Any, scan_rows: int) -> None:
+        self.monitors = monitors
+        self.scan_rows = max(1, min(int(scan_rows), self.chunk)) if monitors.halts else self.chunk
+        self.stop = self.scan_rows
+
+    def _scan(self) -> HaltedError | None:
+        """Check the monitors on the rows not checked yet; a halt drops the rows after its row."""
+        m, a, n = self.monitors, self.scanned, self.n
+        if m is None or a >= n:
+            return None
+        halt = m.scan(self.t[a:n], self.data[a:n, :self.width], self.halting)
+        if halt is not None:
+            self.n = n = a + halt.row + 1
+        self.scanned = n
+        return halt
+
+    def reached(self) -> int:
+        """Called by the master when ``n`` reaches ``stop``: a full chunk is flushed, else the
+        monitors check the new rows. Returns the next ``stop``."""
+        if self.n >= self.chunk:
+            self.flush()
+        else:
+            halt = self._scan()
+            if halt is not None:
+                self.flush(halt)
+        self.stop = min(self.n + self.scan_rows, self.chunk)
+        return self.stop
+
+    def send(self) -> int:
+        """Hand the buffered rows to the sinks now (the wall-time bound on a log's delay);
+        returns the next ``stop``."""
+        self.flush()
+        self.stop = min(self.n + self.scan_rows, self.chunk)
+        return self.stop
+
+    def check_halt(self) -> None:
+        """Check the monitors on the rows buffered; raise (after flushing) if one halts the run."""
+        halt = self._scan()
+        if halt is not None:
+            self.flush(halt)
 
     def column(self, name: str) -> slice:
         i = self.names.index(name)
@@ -117,19 +166,25 @@ class Recorder:
         sig = self.names[int(np.searchsorted(self.offsets, col, side="right")) - 1]
         return float(self.t[i]), sig, _beyond_text(d[i, col], bound)
 
-    def flush(self) -> None:
+    def flush(self, halt: HaltedError | None = None) -> None:
+        if halt is None:
+            halt = self._scan()
         n = self.n
         if n:
             t, d = self.t[:n], self.data[:n, :self.width]
             hit = self.first_beyond(self.bound) if self.bound is not None else None
+            if hit and halt is not None and hit[0] <= halt.time:
+                halt = None  # it diverged first (or at the same row): that is the result
             for s in self.sinks:
                 s.write(t, d)
             self.rows += n
-            self.n = 0
+            self.n = self.scanned = 0
             if hit:
                 tb, sig, what = hit
                 b, p = sig.split(".", 1)
                 raise DivergedError(f"diverged at t = {tb:.6g} s: {sig} {what}", time=tb, block=b, port=p)
+        if halt is not None:
+            raise halt
 
     def close(self) -> None:
         """Flush what is buffered; the sinks are closed by whoever opened them."""
@@ -335,6 +390,7 @@ class Master:
         k = 0
         t = t0
         started: list[Block] = []
+        halted: HaltedError | None = None
         if recorder is not None:
             recorder.bound = diverge_bound
             free = [not self._port_of_slot(s).bounded for s in slots]
@@ -360,7 +416,7 @@ class Master:
             if recorder is not None:
                 rows = [recorder.data[i, :recorder.width] for i in range(recorder.chunk)]
                 rec_t = recorder.t
-                rec_n = recorder.chunk
+                rec_stop = recorder.stop
             # stop a blown-up loop within 0.1 s of simulated time (the exact time comes from the rows)
             check_every = max(1, min(check_every, int(0.1 / h)))
             next_check = 0
@@ -380,12 +436,14 @@ class Master:
                             rec_t[i] = t
                             _concatenate(rec_get(vals), out=rows[i])
                             recorder.n = i = i + 1
-                            if i == rec_n or clock() >= next_flush:
-                                next_flush = clock() + flush_interval  # from the send's start: no drift
-                                recorder.flush()
+                            if i == rec_stop:
+                                rec_stop = recorder.reached()
                         if k >= next_check or k == n_steps:
                             self._check(t, check_slots, diverge_bound)
                             next_check = k + check_every
+                            if recorder is not None and clock() >= next_flush:
+                                next_flush = clock() + flush_interval  # from the send's start: no drift
+                                rec_stop = recorder.send()
                             if k >= next_ckpt:  # where a rejected step rolls back to
                                 self._save(k)
                                 next_ckpt = k + ckpt_every
@@ -409,9 +467,17 @@ class Master:
                     next_check = k  # checked, and saved for rollback, at the next step
                     if refusal is None:
                         next_ckpt = k
+            if recorder is not None:
+                recorder.check_halt()  # the rows of the last chunk
             stats.status = "completed"
+        except HaltedError as exc:
+            halted = exc
+            stats.status, stats.message = "halted", str(exc)
         except DivergedError as exc:
             stats.status, stats.message = "diverged", self._earliest(recorder, diverge_bound, str(exc))
+            halted = self._halted_first(recorder, diverge_bound, exc.time)
+            if halted is not None:
+                stats.status, stats.message = "halted", str(halted)
         except KeyboardInterrupt as exc:
             stats.status, stats.message = "interrupted", (
                 str(exc) if isinstance(exc, RunInterrupted) else f"interrupted at t = {t:.6g} s")
@@ -428,6 +494,9 @@ class Master:
                 stats.message = (self._earliest(recorder, diverge_bound,
                                                 f"diverged at t = {t:.6g} s: {beyond or exc}")
                                  + (f" (then {exc})" if isinstance(exc, CosimError) else f" (then {who} failed: {exc})"))
+                halted = self._halted_first(recorder, diverge_bound, t)
+                if halted is not None:
+                    stats.status, stats.message = "halted", str(halted)
             elif isinstance(exc, CosimError):
                 stats.status, stats.message = "failed", str(exc)
                 raise
@@ -438,10 +507,13 @@ class Master:
         finally:
             errstate.__exit__(None, None, None)
             stats.steps, stats.t_end = k, t
+            if halted is not None:  # the run ends at the violating row (the steps after it are dropped)
+                stats.t_end, stats.steps = halted.time, int(round((halted.time - t0) / h))
             stats.wall_time = _time.perf_counter() - wall0
             try:
                 if recorder is not None:
                     recorder.bound = None  # checked above; now just hand the last rows over
+                    recorder.halting = False
                     recorder.close()
             finally:
                 for b in reversed(started):
@@ -608,6 +680,21 @@ class Master:
             if not m < (bound if self._port_of_slot(i).bounded else math.inf):
                 return f"{b}.{p} {_beyond_text(m, bound)}"
         return ""
+
+    @staticmethod
+    def _halted_first(recorder: Recorder | None, bound: float, t_div: float) -> HaltedError | None:
+        """After a divergence found between flushes: a halting monitor that fired earlier in the
+        rows not yet checked is the result instead. Flushes those rows either way."""
+        if recorder is None or recorder.monitors is None:
+            return None
+        hit = recorder.first_beyond(bound)
+        t_div = hit[0] if hit else t_div
+        recorder.bound = None
+        try:
+            recorder.check_halt()
+        except HaltedError as exc:
+            return exc if exc.time < t_div else None
+        return None
 
     @staticmethod
     def _earliest(recorder: Recorder | None, bound: float, message: str) -> str:

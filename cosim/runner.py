@@ -20,7 +20,7 @@ from .block import Block
 from . import limits
 from .errors import RunInterrupted, ScenarioError, UserError
 from .master import Master, Recorder, RunStats
-from .results import MemorySink, MetricsSink, Result
+from .results import Event, MemorySink, MetricsSink, Result
 from .scenario import Scenario, attribute, build_block, load
 
 
@@ -61,6 +61,9 @@ def _build(scn: Scenario, isolate: bool) -> Built:
             b.close()
         raise
     roles = _roles(scn, master)
+    if scn.monitors:
+        from . import monitors
+        monitors.check_ports(scn.monitors, [n for n, _ in master.signals()], scn.file)
     theta_true, theta_names, fk, frames = _extras(scn, master, roles)
     return Built(scn, blocks, master, roles, theta_true, fk, theta_names, frames)
 
@@ -282,6 +285,18 @@ def _run(scn: Scenario, *, out, rrd, do_log, spawn, connect, keep, progress, on_
     sinks += [metrics] + ([mem] if mem else [])
     rlog = None
     created: list[Path] = []
+    events: list[Event] = []
+    mons = None
+    if scn.monitors:
+        from .monitors import HALT_SCAN_ROWS, Monitors
+
+        def emit(ev: Event, level: str) -> None:
+            events.append(ev)
+            if rlog is not None:
+                rlog.event(ev.t, ev.message, level)
+
+        mons = Monitors(scn.monitors, col, emit)
+        recorder.set_monitors(mons, HALT_SCAN_ROWS)
     try:
         if do_log or spawn or connect:
             if rrd is not None:
@@ -303,7 +318,7 @@ def _run(scn: Scenario, *, out, rrd, do_log, spawn, connect, keep, progress, on_
 
         def on_event(ev):
             if rlog is not None:
-                rlog.event(ev.time, f"{ev.block}: {ev.kind}: {ev.message}", "WARN")
+                rlog.event(ev.t, f"{ev.source}: {ev.kind}: {ev.message}", "WARN")
 
         stats: RunStats = master.run(scn.t_end, t0=scn.t_start, recorder=recorder,
                                      record_every=scn.logging.every, progress=progress,
@@ -348,4 +363,5 @@ def _run(scn: Scenario, *, out, rrd, do_log, spawn, connect, keep, progress, on_
     return Result(scenario=scn.name, time=t, data=data, columns=col, metrics=m, status=stats.status,
                   message=stats.message, rrd=rrd, roles=dict(r),
                   components={b.name: describe_block(b) for b in built.blocks},
-                  events=list(master.events))
+                  events=sorted(master.events + events, key=lambda ev: ev.t),
+                  monitors=mons.report() if mons is not None else {})

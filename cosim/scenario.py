@@ -52,7 +52,8 @@ from .errors import BuildError, RobotModelError, ScenarioError, UserError
 from .master import Connection
 from .params import Vector, convert, parse
 
-TOP_KEYS = {"scenario", "simulation", "components", "controller", "reference", "connections", "logging"}
+TOP_KEYS = {"scenario", "simulation", "components", "controller", "reference", "connections", "logging",
+            "monitors"}
 COMPONENT_KEYS = {"fmu", "block", "generator", "params", "rate", "inputs", "ports", "fmi_version", "description",
                   "robot", "isolate", "timeout_s"}
 #: Seconds an isolated FMU may take for one call before the run gives up on it (``timeout_s``).
@@ -111,6 +112,7 @@ class Scenario:
     # field paths set on the command line -> the option, so that their errors name it
     sources: dict[str, str] = field(default_factory=dict)
     defaults_from: dict[str, str] = field(default_factory=dict)  # simulation key -> FMU block it came from
+    monitors: list = field(default_factory=list)   # cosim.monitors.MonitorSpec
 
     @property
     def file(self) -> str:
@@ -357,9 +359,12 @@ def _load(path: Path, overrides: dict[str, Any] | None, t_end: float | None, ste
         raise _err(f"flush_interval must be between 0 and 3600 (seconds of wall time between two "
                    f"sends of the log), got {log.flush_interval}", f, "logging.flush_interval")
 
+    from . import monitors
+    mons = monitors.parse(data.get("monitors"), f)
+
     return Scenario(path=path, name=name, description=description, text=text, t_end=t_end_v,
                     step=step_v, t_start=t_start, diverge_bound=bound, components=comps,
-                    connections=conns, logging=log, defaults_from=defaults_from)
+                    connections=conns, logging=log, defaults_from=defaults_from, monitors=mons)
 
 
 def _component(name: str, where: str, tbl: Any, path: Path, f: str) -> ComponentSpec:

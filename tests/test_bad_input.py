@@ -54,6 +54,16 @@ def sub(old, new):
     return f
 
 
+def monitors(*bodies):
+    """BASE with [[monitors]] tables of the given bodies."""
+    return sub("[logging]", "".join(f"[[monitors]]\n{b}\n" for b in bodies) + "[logging]")
+
+
+def lti(params):
+    """BASE with an lti block of these parameters."""
+    return sub("[reference]", f'[components.f]\nblock = "lti"\nparams = {{ {params} }}\n[reference]')
+
+
 def full(text):
     return lambda _: text
 
@@ -106,6 +116,53 @@ CASES = [
      ["controller.rate", "whole number >= 1"]),
     ("logging-every", sub('dir = "runs"', 'dir = "runs"\nevery = 0'), ["logging.every", ">= 1"]),
     ("logging-role", sub('dir = "runs"', 'dir = "runs"\nq = "robot.angle"'), ["logging.q", "no output port"]),
+    ("monitor-unknown-port", monitors('port = "controller.W"\ncheck = "finite"'),
+     ["monitors[0].port", "no output port 'controller.W'", "controller.tau"]),
+    ("monitor-port-syntax", monitors('port = "tau"\ncheck = "finite"'),
+     ["monitors[0].port", 'expected an output port "block.port"']),
+    ("monitor-unknown-check", monitors('port = "controller.tau"\ncheck = "decreasing"'),
+     ["monitors[0].check", "unknown check 'decreasing'", "non_increasing"]),
+    ("monitor-missing-check", monitors('port = "controller.tau"'),
+     ["monitors[0].check", "missing 'check'"]),
+    ("monitor-missing-bound", monitors('port = "controller.tau"\ncheck = "abs_below"'),
+     ["monitors[0].bound", "missing 'bound'", "abs_below"]),
+    ("monitor-bound-type", monitors('port = "controller.tau"\ncheck = "norm_below"\nbound = "big"'),
+     ["monitors[0].bound", "expected a number > 0"]),
+    ("monitor-bound-negative", monitors('port = "controller.tau"\ncheck = "norm_below"\nbound = -1'),
+     ["monitors[0].bound", "must be > 0"]),
+    ("monitor-bound-not-applicable", monitors('port = "controller.tau"\ncheck = "finite"\nbound = 1'),
+     ["monitors[0].bound", "applies to abs_below and norm_below only"]),
+    ("monitor-tol-negative", monitors('port = "controller.tau"\ncheck = "non_increasing"\ntol = -1e-6'),
+     ["monitors[0].tol", "must be >= 0"]),
+    ("monitor-halt-type", monitors('port = "controller.tau"\ncheck = "finite"\nhalt = 1'),
+     ["monitors[0].halt", "expected true or false"]),
+    ("monitor-unknown-key", monitors('port = "controller.tau"\ncheck = "finite"\nlevel = 2'),
+     ["monitors[0].level", "unknown key"]),
+    ("monitor-second-bad", monitors('port = "controller.tau"\ncheck = "finite"',
+                                    'port = "robot.q"\ncheck = "abs_below"\nbound = [1, 2]'),
+     ["monitors[1].bound", "expected a number > 0"]),
+    ("monitor-duplicate-name", monitors(*['name = "a"\nport = "robot.q"\ncheck = "finite"'] * 2),
+     ["monitors[1].name", "duplicate monitor name 'a'"]),
+    ("monitors-not-an-array", sub("[simulation]", "monitors = 3\n[simulation]"),
+     ["monitors", "expected an array of tables [[monitors]]"]),
+    ("lti-improper", lti("num = [1.0, 0.0, 0.0], den = [1.0, 1.0]"),
+     ["components.f.params.num", "improper (not realisable)"]),
+    ("lti-den-zero", lti("num = [1.0], den = [0.0]"), ["components.f.params.den", "den is zero"]),
+    ("lti-num-type", lti('num = "s + 1", den = [1.0, 1.0]'), ["components.f.params.num", "expected coefficients"]),
+    ("lti-channels", lti("num = [[1.0], [1.0], [1.0]], den = [[1.0, 1.0], [1.0, 2.0]]"),
+     ["components.f.params.num", "3 polynomials but den has 2"]),
+    ("lti-not-square", lti("A = [[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]], B = [[1.0], [1.0]], C = [[1.0, 1.0]]"),
+     ["components.f.params.A", "A must be square, got 2 x 3"]),
+    ("lti-ragged", lti("A = [[1.0, 2.0], [3.0]], B = [[1.0], [1.0]], C = [[1.0, 1.0]]"),
+     ["components.f.params.A", "rows of different lengths"]),
+    ("lti-b-rows", lti("A = [[0.0, 1.0], [-1.0, -1.0]], B = [[1.0]], C = [[1.0, 0.0]]"),
+     ["components.f.params.B", "B must have 2 rows"]),
+    ("lti-d-size", lti("A = [[-1.0]], B = [[1.0]], C = [[1.0]], D = [[1.0, 1.0]]"),
+     ["components.f.params.D", "D must be 1 x 1"]),
+    ("lti-both-forms", lti("num = [1.0], den = [1.0, 1.0], A = [[-1.0]]"),
+     ["components.f.params.num", "both given"]),
+    ("lti-x0-size", lti("A = [[-1.0]], B = [[1.0]], C = [[1.0]], x0 = [1.0, 2.0]"),
+     ["components.f.params.x0", "x0 must have 1 entries"]),
     ("fmu-not-an-fmu", sub('block = "slotine_li_2link"', 'fmu = "notes.fmu"'),
      ["components.robot.fmu", "not an FMU"]),
     ("fmu-missing", sub('block = "slotine_li_2link"', 'fmu = "missing.fmu"'),

@@ -262,8 +262,8 @@ def test_discarded_steps_are_retaken_with_substeps_exactly(stepper, fmi_version)
     factor = np.where(in_window, (1 - h / 2) ** 2, 1 - h)
     np.testing.assert_allclose(s["s.x"][:, 0], np.concatenate([[1.0], np.cumprod(factor)[:-1]]), rtol=1e-13)
     assert len(events) == 50
-    np.testing.assert_allclose([e.time for e in events], t[in_window], atol=1e-12)
-    assert all(e.block == "s" and e.kind == "step rejected" and f"fmi{fmi_version}Discard" in e.message
+    np.testing.assert_allclose([e.t for e in events], t[in_window], atol=1e-12)
+    assert all(e.source == "s" and e.kind == "step rejected" and f"fmi{fmi_version}Discard" in e.message
                and "2 substeps" in e.message for e in events)
 
 
@@ -315,7 +315,7 @@ def test_rejections_are_in_the_result_and_the_log(tmp_path, stepper, monkeypatch
                    '[components.g]\nblock = "gain"\nparams = { k = [-1.0] }\n')
     res = cosim.run(scn, out_dir=tmp_path / "runs")
     assert res.ok and res.rrd.is_file()
-    assert [round(e.time, 6) for e in res.events] == [0.1, 0.102, 0.104, 0.106, 0.108]
+    assert [round(e.t, 6) for e in res.events] == [0.1, 0.102, 0.104, 0.106, 0.108]
     rejected = [x for x in logged if "step rejected" in x[1]]
     assert [round(x[0], 6) for x in rejected] == [0.1, 0.102, 0.104, 0.106, 0.108]
     assert all(x[1].startswith("s: step rejected: fmi2DoStep returned fmi2Discard") for x in rejected)
