@@ -281,6 +281,11 @@ class AdaptiveController(TrackingController):
 
     projection_delta: float = 0.01  # the boundary layer of that projection
 
+    def adaptation_gain(self) -> np.ndarray:
+        """The matrix that multiplies the update, theta_hat' = G rho (and the metric of the
+        projection): Gamma^-1; a law with a time-varying gain (least squares) returns it here."""
+        return self.Gamma_inv
+
     def V_theta(self, theta_hat: np.ndarray) -> float:
         tt = theta_hat - self.theta
         return self.V_theta_scale * float(tt.dot(self.Gamma.dot(tt)))
@@ -361,7 +366,8 @@ class AdaptiveController(TrackingController):
                 s_ = P.sigma0 * min(1.0, max(0.0, nth / P.M0 - 1.0))
                 if s_ > 0:
                     rho = rho - s_ * theta_hat
-        rate = self.Gamma_inv.dot(rho)
+        G = self.adaptation_gain()
+        rate = G.dot(rho)
         if self._box:   # diagonal Gamma: stop a component at its bound when it points outwards
             out = ((theta_hat >= self.theta_max) & (rate > 0)) | ((theta_hat <= self.theta_min) & (rate < 0))
             if out.any():
@@ -372,7 +378,7 @@ class AdaptiveController(TrackingController):
             if g > 0:
                 gr = float(dg.dot(rate))
                 if gr > 0:
-                    Gdg = self.Gamma_inv.dot(dg)
+                    Gdg = G.dot(dg)
                     c = min(1.0, g / self.projection_delta)
                     rate = rate - c * Gdg * (gr / float(dg.dot(Gdg)))
         return rate
