@@ -19,8 +19,6 @@ which it uses.
 
 from __future__ import annotations
 
-import numpy as np
-
 from cosim.params import Gain
 from cosim.registry import register
 

@@ -85,7 +85,6 @@ def _overrides(items: list[str]) -> dict[str, str]:
 
 
 def _summary(res, out) -> None:
-    import numpy as np
     m = res.metrics
     w = out.write
     status = {"completed": "completed", "diverged": "DIVERGED", "halted": "HALTED",

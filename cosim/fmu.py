@@ -360,7 +360,6 @@ class FMUBlock(Block):
         """Instantiate, set the start values and enter initialization mode; publish the outputs
         that depend on no input, as the FMU computes them in initialization mode. The inputs are
         set, and initialization mode left, by :meth:`finish_start`."""
-        import fmpy
         from fmpy.fmi2 import FMU2Slave
         from fmpy.fmi3 import FMU3Slave
 

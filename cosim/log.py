@@ -564,7 +564,6 @@ class RunLog:
         self._wait()
 
     def _send_arm(self, t: np.ndarray, data: np.ndarray) -> None:
-        p = self._plan
         frame = np.floor(t * self.arm_fps + 1e-9).astype(np.int64)
         keep = np.empty(t.size, dtype=bool)
         keep[0] = self._last_frame is None or frame[0] != self._last_frame

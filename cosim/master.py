@@ -20,9 +20,8 @@ Results are deterministic: nothing depends on timing, threads or dictionary orde
 from __future__ import annotations
 
 import math
-import sys
 import time as _time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from operator import itemgetter
 from typing import Any, Callable, Sequence
 

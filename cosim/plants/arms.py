@@ -24,7 +24,8 @@ from ..robots.twolink import SlotineLi2Link, SlotineLiParams
 
 @register("slotine_li_2link")
 class SlotineLiArm(PythonBlock):
-    """The Slotine & Li two-link arm (REFERENCE.md §1), horizontal, integrated with RK4.
+    """The two-link arm of Slotine & Li, Applied Nonlinear Control (1991), Example 9.1, in the
+    horizontal plane, integrated with RK4.
 
     Ports: input ``tau`` (2, N.m); outputs ``q`` (rad), ``dq`` (rad/s) and ``ddq`` (rad/s2).
     ``ddq`` is the acceleration at the current time with the input held over the last step

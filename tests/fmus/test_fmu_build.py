@@ -148,8 +148,8 @@ def test_extra_headers_are_compiled_and_shipped(own_cache, model_copy):
 
 
 def test_broken_c_raises_build_error_with_the_compiler_message(own_cache, model_copy):
-    (model_copy / "model.c").write_text((model_copy / "model.c").read_text().replace(
-        "const double H22 = v->a2;", "const double H22 = v->no_such_field;"))
+    (model_copy / "model.c").write_text((model_copy / "model.c").read_text()
+                                        + "\ndouble cosim_test_broken(void) { return no_such_field; }\n")
     with pytest.raises(BuildError) as info:
         build(ARM, source_dir=model_copy)
     assert "no_such_field" in str(info.value) and "error" in str(info.value)
@@ -158,8 +158,8 @@ def test_broken_c_raises_build_error_with_the_compiler_message(own_cache, model_
 
 
 def test_compiler_warnings_are_reported_and_the_fmu_is_built(own_cache, model_copy):
-    (model_copy / "model.c").write_text((model_copy / "model.c").read_text().replace(
-        "const double H22 = v->a2;", "const double H22 = v->a2;\n    int unused_here;"))
+    (model_copy / "model.c").write_text((model_copy / "model.c").read_text()
+                                        + "\nvoid cosim_test_warning(void) { int unused_here; }\n")
     with pytest.warns(fmu_build.BuildWarning, match="unused_here"):
         path = build(ARM, source_dir=model_copy)
     assert validate_ok(path)
