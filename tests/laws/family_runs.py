@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import cosim
+from cosim.registry import register
 from twolink_reference import TRAJECTORY_OVERRIDES
 
 SCENARIOS = Path(__file__).parent.parent.parent / "scenarios"
@@ -47,3 +48,12 @@ def disturbed(law, t_end, disturbance, step=1e-3, *, fmu=True, n_substeps=2, q0=
                    "connections": LOOP + ["d1.y -> dist.u1", "d2.y -> dist.u2", "dist.y -> robot.tau_ext"]})
     ov.update(overrides)
     return run(law, t_end, step, "hold", **ov)
+
+
+def sign_flipped(cls, name):
+    """``cls`` with its update's sign flipped, theta_hat' = +Gamma^-1 Y^T r (a negative control),
+    registered as block ``name`` for scenario overrides."""
+    def law(self, t, s, theta_hat):
+        L = cls.law(self, t, s, theta_hat)
+        return L._replace(rho=-L.rho)
+    return register(name)(type(cls.__name__ + "Flipped", (cls,), {"law": law, "__doc__": sign_flipped.__doc__}))

@@ -15,21 +15,14 @@ from __future__ import annotations
 import numpy as np
 
 from controllers.slotine_li import SlotineLi
-from cosim.registry import register
-from family_runs import run
+from family_runs import run, sign_flipped
 from twolink_reference import A_TRUE, GAIN_92, D_C
 
 GAMMA = np.diag(1.0 / GAIN_92)
 FAST = {"components.robot.params.n_substeps": 2}
 
 
-@register("slotine_li_sign_flipped")
-class SlotineLiFlipped(SlotineLi):
-    """Eq. 97 with the wrong sign, theta_hat' = +Gamma^-1 Y^T r (a negative control, tests only)."""
-
-    def law(self, t, s, theta_hat):
-        L = super().law(t, s, theta_hat)
-        return L._replace(rho=-L.rho)
+sign_flipped(SlotineLi, "slotine_li_sign_flipped")          # the block of the sign test
 
 
 def V_theta(res):
