@@ -11,6 +11,13 @@ s^3 + K_v s^2 + K_p s + K_I, Hurwitz iff K_v K_p > K_I, for PID (state z' = e).
 prior the error stays bounded but does not vanish, the baseline the adaptive laws of section 3.2
 must beat. V = x^T P x with x = (e, e') and P from A^T P + P A + Q = 0 (eq. 50) decreases for PD
 (V' = -x^T Q x; the ``V`` output, with lambda_P = K_v / 4). Measures q, dq.
+
+``K_s`` (optional) is a general K(s), per joint, in place of K_p, K_v, K_I (then unused): a
+transfer function ``{ num = [...], den = [...] }`` with at most one more zero than poles (its k s part acts on the
+measured e'), or a state-space model ``{ A, B, C, D }``; in Python also a python-control system
+(controllers/outer_loop.py). The PID above is ``K_s = { num = [K_v, K_p, K_I], den = [1, 0] }``.
+det(s^2 I + K(s)) must be Hurwitz (eq. 39); V = xi^T P xi with xi = (e, e', x_K) and
+M^T P + P M = -I for the closed-loop matrix M of (39).
 """
 
 from __future__ import annotations
@@ -22,13 +29,14 @@ from cosim.params import Gain, Vector
 from cosim.registry import register
 
 from .base import TrackingController, lyapunov_P
+from .outer_loop import LinearSystem, OuterLoop
 
 
 @register("computed_torque")
 class ComputedTorque(TrackingController):
     """Computed torque, eqs. 35-41, PD or PID; theta_c for a mismatched model. Measures q, dq."""
 
-    units = {"K_p": "1/s2", "K_v": "1/s", "K_I": "1/s3"}
+    units = {"K_p": "1/s2", "K_v": "1/s", "K_I": "1/s3", "K_s": "K(s) on e, in place of K_p, K_v, K_I"}
     PSD = ("K_I",)
 
     class Params(TrackingController.Params):
@@ -36,29 +44,36 @@ class ComputedTorque(TrackingController):
         K_v: Gain = 20.0
         K_I: Gain = 0.0
         theta_c: Vector | None = None
+        K_s: LinearSystem | None = None
 
     def setup(self):
-        self.theta_c = self.vector("theta_c", self.params.theta_c, self.model.theta)
-        self._pid = bool(np.any(self.K_I))
-        if self._pid:
-            bad = np.diag(self.K_v) * np.diag(self.K_p) <= np.diag(self.K_I)
-            if np.any(bad):
-                raise ValueError("K_I must be below K_v K_p per joint for a stable PID loop "
-                                 f"(s^3 + K_v s^2 + K_p s + K_I Hurwitz), joints {np.flatnonzero(bad) + 1}")
-        self.P = lyapunov_P(self.K_p, self.K_v, 0.25 * self.K_v)
+        P = self.params
+        self.theta_c = self.vector("theta_c", P.theta_c, self.model.theta)
+        if P.K_s is not None:
+            self.K = OuterLoop.from_spec(P.K_s, self.n, "K_s", derivative=True)
+            M = self.K.check_hurwitz(2, "K_s", "det(s^2 I + K(s)) (eq. 39)")
+            from scipy.linalg import solve_continuous_lyapunov
+            self.P = solve_continuous_lyapunov(M.T, -np.eye(len(M)))
+        else:
+            if np.any(self.K_I):
+                bad = np.diag(self.K_v) * np.diag(self.K_p) <= np.diag(self.K_I)
+                if np.any(bad):
+                    raise ValueError("K_I must be below K_v K_p per joint for a stable PID loop "
+                                     f"(s^3 + K_v s^2 + K_p s + K_I Hurwitz), joints {np.flatnonzero(bad) + 1}")
+            gains = [self.K_p, self.K_I] if np.any(self.K_I) else [self.K_p]
+            self.K = OuterLoop.integrators(gains, self.K_v)    # K(s) = K_v s + K_p + K_I / s (40)
+            self.P = lyapunov_P(self.K_p, self.K_v, 0.25 * self.K_v)
         self.outputs = (self.outputs[0], Port("V", 1, "", "x^T P x, x = (e, e') (eq. 50)", bounded=False))
 
     def initial_state(self):
-        return np.zeros(self.n if self._pid else 0)          # z = integral of e
+        return np.zeros(self.K.ns)                            # the states of K(s): z = int e for PID
 
     def output(self, t, x, u):
         s = self.signals(t, u)
-        a = s.ddq_d - self.K_v.dot(s.de) - self.K_p.dot(s.e)   # (38, 40)
-        if self._pid:
-            a = a - self.K_I.dot(x)
+        a = s.ddq_d - self.K.y(x, s.e, s.de)                   # (38, 40)
         tau = self.model.regressor(s.q, s.dq, s.dq, a).dot(self.theta_c)   # (35)
-        xe = np.concatenate([s.e, s.de])
+        xe = np.concatenate([s.e, s.de] + ([x] if self.params.K_s is not None else []))
         return (tau, np.array([xe.dot(self.P.dot(xe))]))
 
     def update(self, t, x, u, h):
-        return x + h * (u[0] - u[2])                          # z' = e
+        return x + h * self.K.dx(x, u[0] - u[2])              # x' = A x + B e

@@ -6,6 +6,12 @@
 The closed loop is D r' + C r + K_D r = 0 (90), so V = 1/2 r^T D r has V' = -r^T K_D r (Property 4
 makes r^T (D' - 2C) r vanish): r -> 0 exponentially and e = (sI + Lambda)^-1 r -> 0 (93). Unlike
 computed torque, the closed loop is not linear. Measures q, dq.
+
+``L_s`` (optional) is a general L(s) in place of Lambda (then unused; eqs. 91-93): v = q_d' - L(s) e,
+a = v' = q_d'' - s L(s) e, r = (sI + L(s)) e; a proper transfer function per joint
+``{ num = [...], den = [...] }`` or a state-space model ``{ A, B, C, D }``, in Python also a
+python-control system (controllers/outer_loop.py), e.g. ``L_s = { num = [20], den = [1] }`` is
+Lambda = 20. det(sI + L(s)) must be Hurwitz, so that e = (sI + L(s))^-1 r -> 0 when r does.
 """
 
 from __future__ import annotations
@@ -17,25 +23,34 @@ from cosim.params import Gain
 from cosim.registry import register
 
 from .base import TrackingController
+from .outer_loop import LinearSystem, outer_loop
 
 
 @register("passivity")
 class Passivity(TrackingController):
     """Known-parameter passivity-based control, eqs. 89-93. Measures q, dq."""
 
-    units = {"Lambda": "1/s", "K_D": "N.m.s/rad"}
+    units = {"Lambda": "1/s", "K_D": "N.m.s/rad", "L_s": "L(s) on e, in place of Lambda"}
 
     class Params(TrackingController.Params):
         Lambda: Gain = 20.0
         K_D: Gain = 100.0
+        L_s: LinearSystem | None = None
 
     def setup(self):
+        self.L = outer_loop(self, [self.Lambda])
         self.outputs = (self.outputs[0], Port("V", 1, "", "1/2 r^T D r (Theorem 3)", bounded=False))
+
+    def initial_state(self):
+        return np.zeros(self.L.ns)
+
+    def update(self, t, x, u, h):
+        return x + h * self.L.dx(x, u[0] - u[2])                           # the states of L(s), on e
 
     def output(self, t, x, u):
         s = self.signals(t, u)
-        v = s.dq_d - self.Lambda.dot(s.e)                                  # (92)
-        a = s.ddq_d - self.Lambda.dot(s.de)
+        v = s.dq_d - self.L.y(x, s.e, s.de)                                # (92)
+        a = s.ddq_d - self.L.sy(x, s.e, s.de)
         r = s.dq - v                                                       # (91)
         tau = self.model.regressor(s.q, s.dq, v, a).dot(self.model.theta) - self.K_D.dot(r)  # (89)
         return (tau, np.array([0.5 * r.dot(self.model.inertia(s.q).dot(r))]))

@@ -23,6 +23,12 @@ arm, so Y = 0 at rest and theta_hat stops), Slotine-Li ends at r = K_D^-1 d, e =
 while with L1 > 0 r = K_D^-1 d is reached with e = 0 (z1 carries the offset; with L2 > 0 too,
 z2 = (L2)^-1 (K_D^-1 d)). Measures q, dq. The states z1, z2 advance by forward Euler with the
 controller's step, like theta_hat.
+
+``L_s`` (optional) is any proper L(s) in place of L0, L1, L2 (then unused), per joint: a transfer function
+``{ num = [...], den = [...] }`` or a state-space model ``{ A, B, C, D }``, in Python also a
+python-control system (controllers/outer_loop.py). The default is
+``L_s = { num = [15, 75, 125], den = [1, 0, 0] }``, i.e. with python-control
+``s = control.tf("s"); L = 15 + 75 / s + 125 / s**2``; det(sI + L(s)) must be Hurwitz.
 """
 
 from __future__ import annotations
@@ -33,13 +39,14 @@ from cosim.params import Gain
 from cosim.registry import register
 
 from .base import AdaptiveController, Law
+from .outer_loop import LinearSystem, outer_loop
 
 
 @register("sadegh_horowitz")
 class SadeghHorowitz(AdaptiveController):
     """Sadegh-Horowitz: Slotine-Li with L(s) = L0 + L1/s + L2/s^2 (eq. 102). Measures q, dq."""
 
-    units = {"L0": "1/s", "L1": "1/s2", "L2": "1/s3", "K_D": "N.m.s/rad"}
+    units = {"L0": "1/s", "L1": "1/s2", "L2": "1/s3", "K_D": "N.m.s/rad", "L_s": "L(s) on e, in place of L0, L1, L2"}
     PSD = AdaptiveController.PSD + ("L1", "L2")
 
     class Params(AdaptiveController.Params):
@@ -47,24 +54,28 @@ class SadeghHorowitz(AdaptiveController):
         L1: Gain = 75.0
         L2: Gain = 125.0
         K_D: Gain = 100.0
+        L_s: LinearSystem | None = None
 
     def setup(self):
-        hurwitz_check(self.L0, self.L1, self.L2)
+        if self.params.L_s is None:
+            hurwitz_check(self.L0, self.L1, self.L2)
+        order = 3 if np.any(self.L2) else 2 if np.any(self.L1) else 1   # the integrators in use
+        self.L = outer_loop(self, [self.L0, self.L1, self.L2][:order])
 
     def initial_states(self, s):
-        return {"z1": np.zeros(self.n), "z2": np.zeros(self.n)}
+        return {"z": np.zeros(self.L.ns)}                  # (z1, z2) = (int e, int z1), or L_s's
 
     def law(self, t, s, theta_hat):
-        z1, z2 = self.state.z1, self.state.z2
-        v = s.dq_d - self.L0.dot(s.e) - self.L1.dot(z1) - self.L2.dot(z2)      # (92)
-        a = s.ddq_d - self.L0.dot(s.de) - self.L1.dot(s.e) - self.L2.dot(z1)
+        z = self.state.z
+        v = s.dq_d - self.L.y(z, s.e, s.de)                # (92): v = q_d' - L0 e - L1 z1 - L2 z2
+        a = s.ddq_d - self.L.sy(z, s.e, s.de)              #       a = q_d'' - L0 e' - L1 e - L2 z1
         r = s.dq - v                                                          # (91)
         Y = self.model.regressor(s.q, s.dq, v, a)                             # (96)
         return Law(tau=Y.dot(theta_hat) - self.K_D.dot(r),                    # (94)
                    rho=-r.dot(Y),                                             # (97)
                    err=r,
                    V=0.5 * r.dot(self.model.inertia(s.q).dot(r)),             # (86)
-                   dx={"z1": s.e, "z2": z1})
+                   dx={"z": self.L.dx(z, s.e)})
 
 
 def hurwitz_check(L0: np.ndarray, L1: np.ndarray, L2: np.ndarray) -> None:

@@ -536,7 +536,10 @@ def build_block(spec: ComponentSpec, file: str, *, isolate: bool = False) -> Blo
         return cls(spec.name, params, rate=spec.rate)
     except (UserError, ValueError, TypeError) as exc:
         # a block's check names its parameter first ("Lambda must be 2 x 2"): point at that field
-        first = str(exc).split(" ", 1)[0]
+        msg = str(exc)
+        first = msg.split(" ", 1)[0]
         names = {fl.name for fl in dataclasses.fields(cls.Params)}
+        if first.endswith(":") and first[:-1] in names:   # "L_s: ..." -> the field path says it
+            first, msg = first[:-1], msg.split(" ", 1)[1]
         where = f"{spec.where}.params" + (f".{first}" if first in names else "")
-        raise _err(str(exc), file, where) from None
+        raise _err(msg, file, where) from None

@@ -61,14 +61,16 @@ def test_pid_must_be_hurwitz():
 
 
 def test_integral_removes_the_steady_error_of_a_constant_disturbance():
-    """At a set point with tau_ext = d: PD ends at e = K_p^-1 D(q*)^-1 d (D (q'' - a) = d), the
+    """At a set point q* with tau_ext = d: PD ends at e = K_p^-1 D(q* + e)^-1 d (D (q'' - a) = d), the
     PID at e = 0."""
     d = np.array([10.0, 5.0])
     pd = disturbed("computed_torque", 3.0, ("constant", d), controller_K_p=100.0, controller_K_v=20.0)
     pid = disturbed("computed_torque", 3.0, ("constant", d), **PID)
     e_pd = (pd["robot.q"] - pd["reference.q_d"])[-1]
     e_pid = (pid["robot.q"] - pid["reference.q_d"])[-1]
-    expected = np.linalg.solve(D_C(A_TRUE, np.array(HOLD), np.zeros(2))[0], d) / 100.0
+    expected = np.zeros(2)
+    for _ in range(50):     # the fixed point e = K_p^-1 D(q* + e)^-1 d: D at the displaced arm
+        expected = np.linalg.solve(D_C(A_TRUE, np.array(HOLD) + expected, np.zeros(2))[0], d) / 100.0
     np.testing.assert_allclose(e_pd, expected, rtol=1e-3)
     assert np.abs(e_pid).max() < 1e-3 * np.abs(expected).max(), (e_pid, expected)
     assert np.abs((pid["robot.q"] - pid["reference.q_d"])[len(pid.time) // 3]).max() > 10 * np.abs(e_pid).max()
