@@ -13,8 +13,8 @@ must beat. V = x^T P x with x = (e, e') and P from A^T P + P A + Q = 0 (eq. 50) 
 (V' = -x^T Q x; the ``V`` output, with lambda_P = K_v / 4). Measures q, dq.
 
 ``K_s`` (optional) is a general K(s), per joint, in place of K_p, K_v, K_I (then unused): a
-transfer function ``{ num = [...], den = [...] }`` with at most one more zero than poles (its k s part acts on the
-measured e'), or a state-space model ``{ A, B, C, D }``; in Python also a python-control system
+transfer function ``{ num = [...], den = [...] }`` with at most one more zero than poles (its
+k s part acts on the measured e'), or a state-space model ``{ A, B, C, D }``; in Python also a python-control system
 (controllers/outer_loop.py). The PID above is ``K_s = { num = [K_v, K_p, K_I], den = [1, 0] }``.
 det(s^2 I + K(s)) must be Hurwitz (eq. 39); V = xi^T P xi with xi = (e, e', x_K) and
 M^T P + P M = -I for the closed-loop matrix M of (39).

@@ -24,8 +24,8 @@ while with L1 > 0 r = K_D^-1 d is reached with e = 0 (z1 carries the offset; wit
 z2 = (L2)^-1 (K_D^-1 d)). Measures q, dq. The states z1, z2 advance by forward Euler with the
 controller's step, like theta_hat.
 
-``L_s`` (optional) is any proper L(s) in place of L0, L1, L2 (then unused), per joint: a transfer function
-``{ num = [...], den = [...] }`` or a state-space model ``{ A, B, C, D }``, in Python also a
+``L_s`` (optional) is any proper L(s) in place of L0, L1, L2 (then unused), per joint: a transfer
+function ``{ num = [...], den = [...] }`` or a state-space model ``{ A, B, C, D }``, in Python also a
 python-control system (controllers/outer_loop.py). The default is
 ``L_s = { num = [15, 75, 125], den = [1, 0, 0] }``, i.e. with python-control
 ``s = control.tf("s"); L = 15 + 75 / s + 125 / s**2``; det(sI + L(s)) must be Hurwitz.
@@ -46,7 +46,8 @@ from .outer_loop import LinearSystem, outer_loop
 class SadeghHorowitz(AdaptiveController):
     """Sadegh-Horowitz: Slotine-Li with L(s) = L0 + L1/s + L2/s^2 (eq. 102). Measures q, dq."""
 
-    units = {"L0": "1/s", "L1": "1/s2", "L2": "1/s3", "K_D": "N.m.s/rad", "L_s": "L(s) on e, in place of L0, L1, L2"}
+    units = {"L0": "1/s", "L1": "1/s2", "L2": "1/s3", "K_D": "N.m.s/rad",
+             "L_s": "L(s) on e, in place of L0, L1, L2"}
     PSD = AdaptiveController.PSD + ("L1", "L2")
 
     class Params(AdaptiveController.Params):

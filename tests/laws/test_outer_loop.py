@@ -46,6 +46,8 @@ def test_L_s_equal_to_the_fixed_forms_gives_the_same_run():
     same_run(sh, run("sadegh_horowitz", 1.0, **FAST,
                      controller_L_s={"num": [15.0, 75.0, 125.0], "den": [1.0, 0.0, 0.0]}, controller_L0=15.0,
                      controller_L1=75.0, controller_L2=125.0))
+    sl = run("slotine_li", 1.0, **FAST)                         # L = Lambda: Slotine-Li, z empty
+    same_run(sl, run("sadegh_horowitz", 1.0, **FAST, controller_L0=20.0, controller_L1=0.0, controller_L2=0.0))
     pa = run("passivity", 1.0, **FAST)
     same_run(pa, run("passivity", 1.0, **FAST, controller_L_s={"num": [20.0], "den": [1.0]},
                      controller_Lambda=20.0))
