@@ -31,7 +31,12 @@ W^-1(D_hat^-1 eps) = q'' - a = (s^2 I + K_v s + K_p) e. That is, zeta = z + z'/w
 zeta = q'' - a and z = D_hat^-1 eps (the law's sharp test). V = theta_tilde^T Gamma theta_tilde has
 V' = -2 |eps|^2 / (1 + kappa |Y_f|^2) <= 0 (projection only lowers it), so eps is in L2 and
 e, e' -> 0 (Lemma 1). Measures q and q' only. theta_hat' in (79) is the update's value at t_k; the
-filters are forward-Euler states, so the identities hold up to O(h).
+filters are forward-Euler states with the inputs (and the block's own torque) held over the step,
+so the identities hold up to O(h), and a step may carry theta_hat past g = delta by O(h).
+
+On Example 9.2 from the prior the estimate reaches the projection boundary within 0.05 s, where
+D_hat is nearly singular: D_hat^-1 eps, hence e, is large there (27 deg on joint 2 at 0.2 s, the
+same in the continuous loop and at any h), and falls below 1 deg after 1 s.
 
 Projection set, for the two-link arm of Slotine & Li (D(q; a) > 0 for all q iff a2 > 0 and
 a2 (a1 - a2) > a3^2 + a4^2): g(theta) = sqrt((2 a2 - a1)^2 + 4 a3^2 + 4 a4^2 + 4 epsilon) - a1 <= 0,

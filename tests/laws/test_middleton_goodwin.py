@@ -1,0 +1,153 @@
+"""Middleton-Goodwin (tutorial eqs. 72-82) on the two-link arm: what section 3.2 predicts.
+
+The law measures q and q' only. Its filters, W = w / (s + w), are states of the block advanced by
+forward Euler with the inputs held over the step: Z' = -w Z + w (Y_2 - w Y_D) gives the filtered
+regressor Y_f = w Y_D(q, q') + Z, and tau_f' = -w tau_f + w tau filters the block's own held torque,
+so that Y_f theta = tau_f up to O(h). Checked here: that identity, and the sharp one behind eq. 82,
+zeta = z + z'/w with zeta = q'' - a and z = D_hat^-1 eps, on the filter states (read from a probe
+subclass, recomputed with the independent model); V = theta_tilde^T Gamma theta_tilde non-increasing
+up to O(h^2) per step; theta_hat kept in the projection set {g <= delta}; e -> 0; the update with
+its sign flipped diverges; and q(t) converging at O(h) to the monolithic closed loop (plant, filters
+and estimate in one scipy ODE, the projection included).
+
+The tracking error peaks near 27 deg at 0.2 s on Example 9.2 (theta_hat(0) = theta0): the estimate
+reaches the boundary of the projection set within 0.05 s, where D_hat is nearly singular and
+e = (s^2 + K_v s + K_p)^-1 (1 + s/w) D_hat^-1 eps is large. The monolithic loop shows the same peak,
+and it does not depend on h: it is the law with this update, not the sampling.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from controllers.middleton_goodwin import MiddletonGoodwin
+from cosim.registry import register
+from family_runs import run
+from twolink_reference import A_TRUE, GAIN_92, THETA0, D_C, Y, assert_first_order, forward, solve, trajectory
+
+KP, KV, W, EPS_SET, DELTA = 100.0, 20.0, 20.0, 0.1, 0.01
+GAMMA = np.diag(1.0 / GAIN_92)
+Z2 = np.zeros(2)
+
+
+@register("middleton_goodwin_sign_flipped")
+class MiddletonGoodwinFlipped(MiddletonGoodwin):
+    """The gradient update with the wrong sign (a negative control, tests only)."""
+
+    def law(self, t, s, theta_hat):
+        L = super().law(t, s, theta_hat)
+        return L._replace(rho=-L.rho)
+
+
+@register("middleton_goodwin_probe")
+class MiddletonGoodwinProbe(MiddletonGoodwin):
+    """The law, recording its filter states Z and tau_f at every t_k (tests only)."""
+
+    states: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+
+    def law(self, t, s, theta_hat):
+        self.states[t] = (self.state.Z.copy(), self.state.tau_f.copy())
+        return super().law(t, s, theta_hat)
+
+
+def g_set(a):
+    """The projection set {g <= 0}: a2 (a1 - a2) >= a3^2 + a4^2 + epsilon, a1 >= 0; g and its gradient."""
+    s = math.sqrt((2 * a[1] - a[0]) ** 2 + 4 * a[2] ** 2 + 4 * a[3] ** 2 + 4 * EPS_SET)
+    return s - a[0], np.array([-(2 * a[1] - a[0]) / s - 1, 2 * (2 * a[1] - a[0]) / s, 4 * a[2] / s, 4 * a[3] / s])
+
+
+def Y_Ddot(q, dq):
+    """Y_Ddot theta = D'(q, q'; theta) q', in closed form for this arm (k1 = 2 q1' q2' + q2'^2, k2 = q1' q2')."""
+    k1, k2 = 2 * dq[0] * dq[1] + dq[1] ** 2, dq[0] * dq[1]
+    s2, c2 = math.sin(q[1]), math.cos(q[1])
+    return np.array([[0.0, 0.0, -s2 * k1, c2 * k1], [0.0, 0.0, -s2 * k2, c2 * k2]])
+
+
+def V_theta(res):
+    tt = res["controller.theta_hat"] - A_TRUE
+    return np.einsum("ij,jk,ik->i", tt, GAMMA, tt)
+
+
+def test_filter_identities_hold_on_the_filter_states():
+    """Y_f theta = tau_f (eq. 72) and zeta = z + z'/w (eqs. 81-82), both up to O(h)."""
+    dev = []
+    for h in (1e-3, 5e-4):
+        MiddletonGoodwinProbe.states = {}
+        res = run("middleton_goodwin", 1.0, h, **{"controller.block": "middleton_goodwin_probe"})
+        t, q, dq, th = res.time, res["robot.q"], res["robot.dq"], res["controller.theta_hat"]
+        Zs, tfs = zip(*(MiddletonGoodwinProbe.states[tk] for tk in t))
+        Yf = [W * Y(qk, Z2, Z2, dqk) + Zk for qk, dqk, Zk in zip(q, dq, Zs)]
+        tf = np.array(tfs)
+        miss = np.array([Yk @ A_TRUE for Yk in Yf]) - tf
+        z = np.array([np.linalg.solve(D_C(thk, qk, dqk)[0], Yk @ thk - tfk)
+                      for thk, qk, dqk, Yk, tfk in zip(th, q, dq, Yf, tf)])
+        a = res["reference.ddq_d"] - KV * (dq - res["reference.dq_d"]) - KP * (q - res["reference.q_d"])
+        ddq = (dq[2:] - dq[:-2]) / (2 * h)                 # central differences at t_1 .. t_{N-1}
+        zeta = ddq - a[1:-1]
+        resid = zeta - z[1:-1] - (z[2:] - z[:-2]) / (2 * h) / W
+        dev.append((np.abs(miss).max(), np.abs(resid).max()))
+        assert dev[-1][0] < 0.02 * np.abs(tf).max(), dev
+        assert dev[-1][1] < 0.05 * np.abs(zeta).max(), (dev, np.abs(zeta).max())
+    assert dev[1][0] < 0.65 * dev[0][0] and dev[1][1] < 0.65 * dev[0][1], dev
+
+
+def test_V_does_not_increase_and_the_projection_keeps_theta_hat_in_its_set():
+    rises, over = [], []
+    for h in (1e-3, 5e-4):
+        res = run("middleton_goodwin", 1.5, h)
+        V = V_theta(res)
+        np.testing.assert_allclose(res["controller.V"][:, 0], V, rtol=1e-9)
+        rises.append(np.diff(V).max())
+        assert V[-1] < 0.3 * V[0] and rises[-1] < 1e-6 * V[0], (V[0], V[-1], rises)
+        th = res["controller.theta_hat"]
+        g = np.array([g_set(a)[0] for a in th])
+        over.append(g.max() - DELTA)
+        assert g.max() > 0 and over[-1] < 0.5 * DELTA, over       # active, and held near g = delta
+        margin = th[:, 1] * (th[:, 0] - th[:, 1]) - th[:, 2] ** 2 - th[:, 3] ** 2
+        assert margin.min() > 0.5 * EPS_SET, margin.min()          # D_hat > 0 for every q
+    assert rises[1] < 0.35 * rises[0], rises               # O(h^2) per step
+    assert 0 < over[1] < 0.65 * over[0], over              # the Euler step crosses g = delta by O(h)
+    e = np.abs(res["robot.q"] - res["reference.q_d"])
+    assert e[res.time >= 1.0].max() < 0.05 * e.max()      # e -> 0 after the transient
+
+
+def test_update_with_the_sign_flipped_diverges():
+    res = run("middleton_goodwin", 2.0, **{"controller.block": "middleton_goodwin_sign_flipped"})
+    assert res.status == "diverged", res.status
+    assert res.message and "diverged at t" in res.message
+    assert run("middleton_goodwin", 2.0).status == "completed"
+
+
+def test_cosimulation_converges_to_the_monolithic_solution():
+    """q, q', theta_hat, Z, tau_f in one ODE, written from eqs. 72-80 with the independent model and
+    the projection of Krstic, Kanellakopoulos & Kokotovic (1995, App. E)."""
+    ref, T = trajectory("ex92"), 0.3     # past the projection's activation and the error peak
+
+    def rhs(t, z):
+        q, dq, th, Z, tf = z[:2], z[2:4], z[4:8], z[8:16].reshape(2, 4), z[16:18]
+        q_d, dq_d, ddq_d = ref(t)
+        a = ddq_d - KV * (dq - dq_d) - KP * (q - q_d)
+        YD = Y(q, Z2, Z2, dq)
+        Yf = W * YD + Z
+        eps = Yf @ th - tf
+        dth = -GAIN_92 * (Yf.T @ eps)
+        g, dg = g_set(th)
+        if g > 0 and dg @ dth > 0:
+            Gdg = GAIN_92 * dg
+            dth = dth - min(1.0, g / DELTA) * Gdg * (dg @ dth) / (dg @ Gdg)
+        Dh, Ch = D_C(th, q, dq)
+        dDh = Ch + Ch.T + D_C(dth, q, dq)[0]
+        tau = Y(q, dq, dq, a) @ th + (Yf @ dth - dDh @ np.linalg.solve(Dh, eps)) / W   # (79, 80)
+        dZ = W * (Y(q, dq, dq, Z2) - Y_Ddot(q, dq) - W * YD - Z)
+        return np.concatenate([dq, forward(A_TRUE, q, dq, tau), dth, dZ.ravel(), W * (tau - tf)])
+
+    sol = solve(rhs, np.concatenate([np.zeros(4), THETA0, np.zeros(10)]), T)
+    errs = []
+    for h in (1e-3, 5e-4, 2.5e-4):
+        res = run("middleton_goodwin", T, h)
+        errs.append(np.abs(res["robot.q"] - sol.sol(res.time)[:2].T).max())
+    e = np.abs(sol.y[:2].T - np.array([ref(t)[0] for t in sol.t])).max()
+    assert errs[1] < 0.05 * e, (errs, e)
+    assert_first_order(errs)
