@@ -7,7 +7,10 @@ import math
 from pathlib import Path
 
 import cosim
-from twolink_reference import TRAJECTORY_OVERRIDES
+from cosim.registry import register
+import numpy as np
+
+from twolink_reference import TRAJECTORY_OVERRIDES, assert_first_order
 
 SCENARIOS = Path(__file__).parent.parent.parent / "scenarios"
 HOLD = [math.pi / 6, math.pi / 4]
@@ -47,3 +50,37 @@ def disturbed(law, t_end, disturbance, step=1e-3, *, fmu=True, n_substeps=2, q0=
                    "connections": LOOP + ["d1.y -> dist.u1", "d2.y -> dist.u2", "dist.y -> robot.tau_ext"]})
     ov.update(overrides)
     return run(law, t_end, step, "hold", **ov)
+
+
+def sign_flipped(cls):
+    """Register ``<name>_sign_flipped``: the law ``cls`` with its update's sign flipped,
+    theta_hat' = -Gamma^-1 rho (a negative control, tests only)."""
+    name = f"{cls.type_name}_sign_flipped"
+
+    def law(self, t, s, theta_hat):
+        L = cls.law(self, t, s, theta_hat)
+        return L._replace(rho=-L.rho)
+    return register(name)(type(f"{cls.__name__}SignFlipped", (cls,), {"law": law, "__doc__": sign_flipped.__doc__}))
+
+
+def assert_flipped_update_diverges(law, t_end, **overrides):
+    """The law's scenario diverges with the update's sign flipped and completes without."""
+    res = run(law, t_end, **{"controller.block": f"{law}_sign_flipped"}, **overrides)
+    assert res.status == "diverged", res.status
+    assert res.message and "diverged at t" in res.message
+    assert run(law, t_end, **overrides).status == "completed"
+
+
+def assert_converges_to_monolithic(law, sol, ref, t_end, steps, rel, trajectory="ex92", **overrides):
+    """The co-simulated q(t) at each step h of ``steps`` against the monolithic solution ``sol`` (dense,
+    q first): first order in h, and at steps[1] below ``rel`` times the tracking error of ``sol``
+    against ``ref``. Returns the errors."""
+    errs = []
+    for h in steps:
+        res = run(law, t_end, h, trajectory, **overrides)
+        assert res.status == "completed", res.message
+        errs.append(np.abs(res["robot.q"] - sol.sol(res.time)[:2].T).max())
+    e = np.abs(sol.y[:2].T - np.array([ref(t)[0] for t in sol.t])).max()
+    assert errs[1] < rel * e, (errs, e)
+    assert_first_order(errs)
+    return errs

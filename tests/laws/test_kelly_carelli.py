@@ -18,21 +18,14 @@ from __future__ import annotations
 import numpy as np
 
 from controllers.kelly_carelli import KellyCarelli
-from cosim.registry import register
-from family_runs import run
-from twolink_reference import A_TRUE, GAIN_92, D_C, Y, assert_first_order, forward, solve, trajectory
+from family_runs import assert_converges_to_monolithic, assert_flipped_update_diverges, run, sign_flipped
+from twolink_reference import A_TRUE, GAIN_92, D_C, Y, forward, solve, trajectory
 
 KP, KV, W = 400.0, 40.0, 50.0
 GAMMA = np.diag(1.0 / GAIN_92)
 
 
-@register("kelly_carelli_sign_flipped")
-class KellyCarelliFlipped(KellyCarelli):
-    """Eq. 107 with the wrong sign, theta_hat' = +Gamma^-1 Y^T r_f (a negative control, tests only)."""
-
-    def law(self, t, s, theta_hat):
-        L = super().law(t, s, theta_hat)
-        return L._replace(rho=-L.rho)
+sign_flipped(KellyCarelli)
 
 
 def V_from_logs(res, h):
@@ -65,10 +58,7 @@ def test_V_is_the_lyapunov_function_and_does_not_increase():
 
 
 def test_update_with_the_sign_flipped_diverges():
-    res = run("kelly_carelli", 2.0, **{"controller.block": "kelly_carelli_sign_flipped"})
-    assert res.status == "diverged", res.status
-    assert res.message and "diverged at t" in res.message
-    assert run("kelly_carelli", 2.0).status == "completed"
+    assert_flipped_update_diverges("kelly_carelli", 2.0)
 
 
 def test_cosimulation_converges_to_the_monolithic_solution():
@@ -85,10 +75,4 @@ def test_cosimulation_converges_to_the_monolithic_solution():
                                W * (dq - dqf), W * (a - af)])
 
     sol = solve(rhs, np.zeros(12), T)
-    errs = []
-    for h in (1e-3, 5e-4, 2.5e-4):
-        res = run("kelly_carelli", T, h)
-        errs.append(np.abs(res["robot.q"] - sol.sol(res.time)[:2].T).max())
-    e = np.abs(sol.y[:2].T - np.array([ref(t)[0] for t in sol.t])).max()
-    assert errs[1] < 0.5 * e, (errs, e)
-    assert_first_order(errs)
+    assert_converges_to_monolithic("kelly_carelli", sol, ref, T, (1e-3, 5e-4, 2.5e-4), 0.5)

@@ -24,21 +24,15 @@ import numpy as np
 
 from controllers.middleton_goodwin import MiddletonGoodwin
 from cosim.registry import register
-from family_runs import run
-from twolink_reference import A_TRUE, GAIN_92, THETA0, D_C, Y, assert_first_order, forward, solve, trajectory
+from family_runs import assert_converges_to_monolithic, assert_flipped_update_diverges, run, sign_flipped
+from twolink_reference import A_TRUE, GAIN_92, THETA0, D_C, Y, forward, solve, trajectory
 
 KP, KV, W, EPS_SET, DELTA = 100.0, 20.0, 20.0, 0.1, 0.01
 GAMMA = np.diag(1.0 / GAIN_92)
 Z2 = np.zeros(2)
 
 
-@register("middleton_goodwin_sign_flipped")
-class MiddletonGoodwinFlipped(MiddletonGoodwin):
-    """The gradient update with the wrong sign (a negative control, tests only)."""
-
-    def law(self, t, s, theta_hat):
-        L = super().law(t, s, theta_hat)
-        return L._replace(rho=-L.rho)
+sign_flipped(MiddletonGoodwin)
 
 
 @register("middleton_goodwin_probe")
@@ -114,10 +108,7 @@ def test_V_does_not_increase_and_the_projection_keeps_theta_hat_in_its_set():
 
 
 def test_update_with_the_sign_flipped_diverges():
-    res = run("middleton_goodwin", 2.0, **{"controller.block": "middleton_goodwin_sign_flipped"})
-    assert res.status == "diverged", res.status
-    assert res.message and "diverged at t" in res.message
-    assert run("middleton_goodwin", 2.0).status == "completed"
+    assert_flipped_update_diverges("middleton_goodwin", 2.0)
 
 
 def test_cosimulation_converges_to_the_monolithic_solution():
@@ -144,10 +135,4 @@ def test_cosimulation_converges_to_the_monolithic_solution():
         return np.concatenate([dq, forward(A_TRUE, q, dq, tau), dth, dZ.ravel(), W * (tau - tf)])
 
     sol = solve(rhs, np.concatenate([np.zeros(4), THETA0, np.zeros(10)]), T)
-    errs = []
-    for h in (1e-3, 5e-4, 2.5e-4):
-        res = run("middleton_goodwin", T, h)
-        errs.append(np.abs(res["robot.q"] - sol.sol(res.time)[:2].T).max())
-    e = np.abs(sol.y[:2].T - np.array([ref(t)[0] for t in sol.t])).max()
-    assert errs[1] < 0.05 * e, (errs, e)
-    assert_first_order(errs)
+    assert_converges_to_monolithic("middleton_goodwin", sol, ref, T, (1e-3, 5e-4, 2.5e-4), 0.05)
