@@ -42,6 +42,29 @@ def Y(q, dq, v, acc):
     return np.column_stack(cols)
 
 
+def Y_Ddot(q, dq):
+    """Y_Ddot(q, dq) a = D'(q, dq; a) dq, in closed form (k1 = 2 dq1 dq2 + dq2^2, k2 = dq1 dq2): the
+    columns of a1, a2 vanish, a3's is -sin q2 (k1, k2), a4's cos q2 (k1, k2)."""
+    k1, k2 = 2 * dq[0] * dq[1] + dq[1] ** 2, dq[0] * dq[1]
+    s2, c2 = math.sin(q[1]), math.cos(q[1])
+    return np.array([[0.0, 0.0, -s2 * k1, c2 * k1], [0.0, 0.0, -s2 * k2, c2 * k2]])
+
+
+def filtered_regressor_rates(q, dq, Z, w):
+    """The filtered regressor of Middleton & Goodwin (tutorial eq. 72), Y_f a = W[tau], W = w/(s + w):
+    Y_f = w Y_D + Z with Y_D a = D(q; a) dq, and Z' = w (Y_2 - w Y_D - Z), where Y_2 a = -C^T dq + g
+    (here Y(q, dq, dq, 0) - Y_Ddot). Returns (Y_f, Z')."""
+    z = np.zeros(2)
+    YD = Y(q, z, z, dq)
+    return w * YD + Z, w * (Y(q, dq, dq, z) - Y_Ddot(q, dq) - w * YD - Z)
+
+
+def slotine_li_signals(q, dq, q_d, dq_d, ddq_d, lam):
+    """v = q_d' - Lambda e, a = q_d'' - Lambda e', r = q' - v (tutorial eqs. 91, 92, 100), scalar Lambda."""
+    v, a = dq_d - lam * (q - q_d), ddq_d - lam * (dq - dq_d)
+    return v, a, dq - v
+
+
 def forward(a, q, dq, tau):
     D, C = D_C(a, q, dq)
     return np.linalg.solve(D, tau - C @ dq)

@@ -25,7 +25,7 @@ import numpy as np
 from controllers.middleton_goodwin import MiddletonGoodwin
 from cosim.registry import register
 from family_runs import assert_converges_to_monolithic, assert_flipped_update_diverges, run, sign_flipped
-from twolink_reference import A_TRUE, GAIN_92, THETA0, D_C, Y, forward, solve, trajectory
+from twolink_reference import A_TRUE, GAIN_92, THETA0, D_C, Y, filtered_regressor_rates, forward, solve, trajectory
 
 KP, KV, W, EPS_SET, DELTA = 100.0, 20.0, 20.0, 0.1, 0.01
 GAMMA = np.diag(1.0 / GAIN_92)
@@ -50,13 +50,6 @@ def g_set(a):
     """The projection set {g <= 0}: a2 (a1 - a2) >= a3^2 + a4^2 + epsilon, a1 >= 0; g and its gradient."""
     s = math.sqrt((2 * a[1] - a[0]) ** 2 + 4 * a[2] ** 2 + 4 * a[3] ** 2 + 4 * EPS_SET)
     return s - a[0], np.array([-(2 * a[1] - a[0]) / s - 1, 2 * (2 * a[1] - a[0]) / s, 4 * a[2] / s, 4 * a[3] / s])
-
-
-def Y_Ddot(q, dq):
-    """Y_Ddot theta = D'(q, q'; theta) q', in closed form for this arm (k1 = 2 q1' q2' + q2'^2, k2 = q1' q2')."""
-    k1, k2 = 2 * dq[0] * dq[1] + dq[1] ** 2, dq[0] * dq[1]
-    s2, c2 = math.sin(q[1]), math.cos(q[1])
-    return np.array([[0.0, 0.0, -s2 * k1, c2 * k1], [0.0, 0.0, -s2 * k2, c2 * k2]])
 
 
 def V_theta(res):
@@ -120,8 +113,7 @@ def test_cosimulation_converges_to_the_monolithic_solution():
         q, dq, th, Z, tf = z[:2], z[2:4], z[4:8], z[8:16].reshape(2, 4), z[16:18]
         q_d, dq_d, ddq_d = ref(t)
         a = ddq_d - KV * (dq - dq_d) - KP * (q - q_d)
-        YD = Y(q, Z2, Z2, dq)
-        Yf = W * YD + Z
+        Yf, dZ = filtered_regressor_rates(q, dq, Z, W)
         eps = Yf @ th - tf
         dth = -GAIN_92 * (Yf.T @ eps)
         g, dg = g_set(th)
@@ -131,7 +123,6 @@ def test_cosimulation_converges_to_the_monolithic_solution():
         Dh, Ch = D_C(th, q, dq)
         dDh = Ch + Ch.T + D_C(dth, q, dq)[0]
         tau = Y(q, dq, dq, a) @ th + (Yf @ dth - dDh @ np.linalg.solve(Dh, eps)) / W   # (79, 80)
-        dZ = W * (Y(q, dq, dq, Z2) - Y_Ddot(q, dq) - W * YD - Z)
         return np.concatenate([dq, forward(A_TRUE, q, dq, tau), dth, dZ.ravel(), W * (tau - tf)])
 
     sol = solve(rhs, np.concatenate([np.zeros(4), THETA0, np.zeros(10)]), T)
