@@ -78,6 +78,9 @@ class Composite(AdaptiveController):
             raise ValueError(f"lambda0 must be >= 0 and k0 > 0, got {P.lambda0} and {P.k0}")
         if P.estimator == "forgetting" and np.linalg.eigvalsh(self.F0).max() > P.k0:
             raise ValueError(f"F0 must have norm at most k0 = {P.k0:g} (the gain bound of forgetting)")
+        if P.estimator != "gradient" and (P.theta_min is not None or P.theta_max is not None):
+            raise ValueError(f"theta_min/theta_max (box projection) need a constant diagonal gain: "
+                             f"use estimator = \"gradient\", not \"{P.estimator}\"")
         self.w = P.w
         self._zero = np.zeros(self.n)
         self.Gamma_inv = self.F0                   # the base's Gamma = F0^-1

@@ -80,6 +80,9 @@ class MiddletonGoodwin(AdaptiveController):
             raise ValueError(f"w must be > 0 (the filter's corner frequency, rad/s), got {P.w}")
         if P.kappa < 0:
             raise ValueError(f"kappa must be >= 0, got {P.kappa}")
+        if P.update != "integral" or P.update_period != 1:
+            raise ValueError("middleton_goodwin needs update = \"integral\" and update_period = 1: its "
+                             "torque (eq. 79) uses theta_hat' at the current instant")
         self.w, self.kappa = P.w, P.kappa
         self._zero = np.zeros(self.n)
         self._twolink = self.params.model == "slotine_li_2link"
@@ -125,7 +128,7 @@ class MiddletonGoodwin(AdaptiveController):
         rho = -eps.dot(Yf)
         if self.kappa:
             rho = rho / (1.0 + self.kappa * float((Yf * Yf).sum()))
-        dth = self.rate_of(theta_hat, Law(None, rho))                  # theta_hat' now
+        dth = self.rate_of(theta_hat, Law(None, rho, eps))             # theta_hat' now
         a = s.ddq_d - self.K_v.dot(s.de) - self.K_p.dot(s.e)           # (38, 40)
         Ch = m.coriolis(s.q, s.dq, theta_hat)
         dDh = Ch + Ch.T + m.inertia(s.q, dth)                          # (80)

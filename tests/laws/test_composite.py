@@ -98,3 +98,24 @@ def test_least_squares_parameter_convergence_with_persistent_excitation_and_none
     # flat: theta_hat -> theta + c n (|c n| = 3.5), and stays there
     np.testing.assert_allclose(th_f[-1], A_TRUE + c * n, atol=0.03)
     assert np.linalg.norm(th_f[-1] - th_f[len(th_f) // 2]) < 0.02
+
+
+def test_bounded_gain_forgetting_converges_where_least_squares_slows_down():
+    """On Example 9.2 (weakly exciting) least squares' gain F shrinks like 1/t; with forgetting
+    (lambda0 = 2 1/s, k0 = 1) F stays near k0 and theta_hat reaches theta within 5 s."""
+    ls = run("composite", 5.0, 2e-3, **FAST)
+    fg = run("composite", 5.0, 2e-3, controller_estimator="forgetting", **FAST)
+    d_ls, d_fg = (np.linalg.norm(r["controller.theta_hat"][-1] - A_TRUE) for r in (ls, fg))
+    assert d_fg < 0.01 * np.linalg.norm(A_TRUE) and d_ls > 20 * d_fg, (d_ls, d_fg)
+    e_ls, e_fg = (np.abs(r["robot.q"] - r["reference.q_d"])[-500:].max() for r in (ls, fg))
+    assert e_fg < 0.3 * e_ls, (e_ls, e_fg)
+
+
+def test_parameters_are_checked():
+    with pytest.raises(ValueError, match="F0 .*not Gamma_inv"):
+        Composite("c", Composite.Params(Gamma_inv=np.array(1.0)))
+    with pytest.raises(ValueError, match="F0 must have norm at most k0"):
+        Composite("c", Composite.Params(estimator="forgetting", F0=np.array(2.0), k0=1.0))
+    with pytest.raises(ValueError, match="need a constant diagonal gain"):
+        Composite("c", Composite.Params(theta_max=np.full(4, 10.0)))
+    Composite("c", Composite.Params(estimator="gradient", theta_max=np.full(4, 10.0)))

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from controllers.middleton_goodwin import MiddletonGoodwin
 from cosim.registry import register
@@ -75,8 +76,8 @@ def test_filter_identities_hold_on_the_filter_states():
         zeta = ddq - a[1:-1]
         resid = zeta - z[1:-1] - (z[2:] - z[:-2]) / (2 * h) / W
         dev.append((np.abs(miss).max(), np.abs(resid).max()))
-        assert dev[-1][0] < 0.02 * np.abs(tf).max(), dev
-        assert dev[-1][1] < 0.05 * np.abs(zeta).max(), (dev, np.abs(zeta).max())
+        assert dev[-1][0] < 1e-3 * np.abs(tf).max(), dev             # 0.1 N.m of 160 at 1 ms
+        assert dev[-1][1] < 0.03 * np.abs(zeta).max(), (dev, np.abs(zeta).max())   # 3 of 140 rad/s2
     assert dev[1][0] < 0.65 * dev[0][0] and dev[1][1] < 0.65 * dev[0][1], dev
 
 
@@ -127,3 +128,13 @@ def test_cosimulation_converges_to_the_monolithic_solution():
 
     sol = solve(rhs, np.concatenate([np.zeros(4), THETA0, np.zeros(10)]), T)
     assert_converges_to_monolithic("middleton_goodwin", sol, ref, T, (1e-3, 5e-4, 2.5e-4), 0.05)
+
+
+def test_parameters_are_checked():
+    with pytest.raises(ValueError, match="outside the projection set"):
+        MiddletonGoodwin("c", MiddletonGoodwin.Params(theta_hat0=np.ones(4)))
+    with pytest.raises(ValueError, match="update_period = 1"):
+        MiddletonGoodwin("c", MiddletonGoodwin.Params(update_period=5))
+    with pytest.raises(ValueError, match="w must be > 0"):
+        MiddletonGoodwin("c", MiddletonGoodwin.Params(w=0.0))
+    assert MiddletonGoodwin("c").initial_state().size == 4 + 8 + 2      # theta_hat, Z, tau_f
