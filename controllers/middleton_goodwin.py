@@ -36,7 +36,8 @@ so the identities hold up to O(h), and a step may carry theta_hat past g = delta
 
 On Example 9.2 from the prior the estimate reaches the projection boundary within 0.05 s, where
 D_hat is nearly singular: D_hat^-1 eps, hence e, is large there (27 deg on joint 2 at 0.2 s, the
-same in the continuous loop and at any h), and falls below 1 deg after 1 s.
+same in the continuous loop and at any h), and falls below 1 deg after 1 s. The peak scales with
+the set's margin: epsilon = 0.6 (the true arm has 0.86) roughly halves it.
 
 Projection set, for the two-link arm of Slotine & Li (D(q; a) > 0 for all q iff a2 > 0 and
 a2 (a1 - a2) > a3^2 + a4^2): g(theta) = sqrt((2 a2 - a1)^2 + 4 a3^2 + 4 a4^2 + 4 epsilon) - a1 <= 0,
