@@ -17,6 +17,11 @@ A new plant is one new folder; nothing here changes. A vector variable of size n
 the scalars ``name[1]`` .. ``name[n]`` with value references ``vr`` .. ``vr + n - 1``; in FMI 3.0
 one array variable ``name`` with value reference ``vr`` and ``<Dimension start="n"/>``.
 
+A size may be named instead of given: ``[model] sizes = { n = 2 }`` declares the size ``n`` with its
+default, and ``size = "n"`` gives a variable that size; ``build(model, sizes={"n": 6})`` builds the
+model for another n (``fmus/dc_motor``: one motor per joint). C sees ``N_<variable>`` as usual; a
+variable of size 1 is a scalar field there, so a model that allows n = 1 handles both.
+
 Builds are cached (``$COSIM_FMU_CACHE``, default ``~/.cache/cosim/fmus``) under a hash of every
 input of the build, so a second :func:`build` returns at once and an edited source rebuilds.
 Models generated per robot (e.g. an n-DOF arm from a robot description) can write a model folder
@@ -56,6 +61,7 @@ import uuid
 import warnings
 import xml.etree.ElementTree as ET
 import zipfile
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -173,6 +179,8 @@ class ModelSpec:
     variables: tuple[Variable, ...]
     token: str
     file: Path
+    sizes: Mapping[str, int] = dataclasses.field(default_factory=dict)  # named sizes, as built
+    sized: Mapping[str, str] = dataclasses.field(default_factory=dict)  # variable -> its size's name
 
     def variable(self, name: str) -> Variable | None:
         return next((v for v in self.variables if v.name == name), None)
@@ -183,8 +191,10 @@ class ModelSpec:
 
 
 def load_model(model_dir: Path, *, name: str | None = None,
-               start_values: Mapping[str, float | int | Sequence[float]] | None = None) -> ModelSpec:
-    """Read and check ``model_dir/model.toml``; ``start_values`` (by variable name) override it.
+               start_values: Mapping[str, float | int | Sequence[float]] | None = None,
+               sizes: Mapping[str, int] | None = None) -> ModelSpec:
+    """Read and check ``model_dir/model.toml``; ``start_values`` (by variable name) override it,
+    and ``sizes`` the defaults of its named sizes (``[model] sizes``).
 
     Raises :class:`UserError` naming the file and the variable on any mistake.
     """
@@ -210,8 +220,20 @@ def load_model(model_dir: Path, *, name: str | None = None,
     raw = data.get("variables")
     if not isinstance(raw, dict) or not raw:
         raise fail("[variables] is missing or empty")
+    declared = meta.get("sizes", {})
+    if not isinstance(declared, dict) or not all(_IDENT.match(k) and _is_size(n)
+                                                 for k, n in declared.items()):
+        raise fail("[model] sizes must be a table of names and default sizes, e.g. { n = 2 }")
+    named = dict(declared)
+    for key, n in (sizes or {}).items():
+        if key not in declared:
+            raise UserError(f"sizes: '{key}' is not a size of {path}; expected "
+                            f"{', '.join(declared) or 'none (it declares no [model] sizes)'}")
+        if not _is_size(n):
+            raise UserError(f"sizes: '{key}' must be an integer >= 1, got {n!r}")
+        named[key] = int(n)
 
-    variables = [_parse_variable(path, n, d) for n, d in raw.items()]
+    variables = [_parse_variable(path, n, d, named) for n, d in raw.items()]
     by_name = {v.name: v for v in variables}
 
     overrides = dict(start_values or {})
@@ -242,14 +264,19 @@ def load_model(model_dir: Path, *, name: str | None = None,
     name = name or Path(model_dir).name
     if not _IDENT.match(name):
         raise fail(f"model name '{name}' must be a C identifier (it is the modelIdentifier)")
-    digest = hashlib.sha256(text + _canonical(overrides).encode())
+    digest = hashlib.sha256(text + _canonical(overrides).encode() + _canonical(named).encode())
     token = "{" + str(uuid.UUID(bytes=digest.digest()[:16], version=4)) + "}"
+    sized = {k: d["size"] for k, d in raw.items() if isinstance(d.get("size"), str)}
     return ModelSpec(name=name, description=str(meta.get("description", "")),
                      version=str(meta.get("version", "")), experiment=experiment,
-                     variables=tuple(variables), token=token, file=path)
+                     variables=tuple(variables), token=token, file=path, sizes=named, sized=sized)
 
 
-def _parse_variable(path: Path, name: str, d: object) -> Variable:
+def _is_size(n: object) -> bool:
+    return isinstance(n, int) and not isinstance(n, bool) and n >= 1
+
+
+def _parse_variable(path: Path, name: str, d: object, sizes: Mapping[str, int]) -> Variable:
     def fail(msg: str) -> UserError:
         return UserError(f"{path}: variable '{name}': {msg}")
 
@@ -276,8 +303,13 @@ def _parse_variable(path: Path, name: str, d: object) -> Variable:
     if variability not in _CAUSALITIES[causality] or (vtype in _DISCRETE and variability == "continuous"):
         raise fail(f"variability '{variability}' is not allowed for a {vtype} {causality}")
     size = d.get("size", 1)
-    if not isinstance(size, int) or isinstance(size, bool) or size < 1:
-        raise fail(f"size must be an integer >= 1, got {size!r}")
+    if isinstance(size, str):
+        if size not in sizes:
+            raise fail(f"size '{size}' is not declared in [model] sizes "
+                       f"({', '.join(sizes) or 'none'})")
+        size = sizes[size]
+    if not _is_size(size):
+        raise fail(f"size must be an integer >= 1 or a name of [model] sizes, got {size!r}")
     unit = d.get("unit", "")
     if unit and unit not in UNITS:
         raise fail(f"unknown unit '{unit}'; known units: {', '.join(UNITS)} "
@@ -570,7 +602,7 @@ def build(model: str, *, fmi_version: int = 2, out_dir: Path | None = None,
           source_dir: Path | None = None,
           start_values: Mapping[str, float | int | Sequence[float]] | None = None,
           extra_headers: Mapping[str, str] | None = None,
-          robot: str | Path | None = None) -> Path:
+          robot: str | Path | None = None, sizes: Mapping[str, int] | None = None) -> Path:
     """Compile the model folder ``fmus/<model>`` into ``<model>.fmu`` (FMI 2.0) or
     ``<model>_fmi3.fmu`` (FMI 3.0) and return its path.
 
@@ -594,6 +626,9 @@ def build(model: str, *, fmi_version: int = 2, out_dir: Path | None = None,
         for a model generated per robot (:func:`robot_models`, e.g. ``"serial_arm"``), and
         required there: a shipped robot name or a description file (``.toml``, ``.urdf``). The
         FMU is ``<model>_<robot name>.fmu``; ``start_values`` override the description's.
+    sizes
+        the named sizes of the model (``[model] sizes`` of its model.toml), e.g. ``{"n": 6}``;
+        default: the model.toml's.
 
     Raises
     ------
@@ -608,6 +643,8 @@ def build(model: str, *, fmi_version: int = 2, out_dir: Path | None = None,
     if robot is not None and source_dir is not None:
         raise UserError("give robot= (a model of fmus/ generated per robot) or source_dir=, not both")
     if robot is not None or (source_dir is None and model in robot_models()):
+        if sizes:
+            raise UserError(f"sizes= applies to models with [model] sizes, not to '{model}'")
         return _build_for_robot(model, robot, fmi_version=fmi_version, out_dir=out_dir,
                                 start_values=start_values, extra_headers=extra_headers)
     if source_dir is None:
@@ -616,7 +653,7 @@ def build(model: str, *, fmi_version: int = 2, out_dir: Path | None = None,
             raise UserError(f"unknown FMU model '{model}'; available: "
                             f"{_model_list()} (folders of {FMUS_DIR})")
     source_dir = Path(source_dir)
-    spec = load_model(source_dir, name=model, start_values=start_values)
+    spec = load_model(source_dir, name=model, start_values=start_values, sizes=sizes)
     if fmi_version == 2:
         f32 = [v.name for v in spec.variables if _TYPES[v.type][2] is None]
         if f32:
@@ -637,7 +674,7 @@ def build(model: str, *, fmi_version: int = 2, out_dir: Path | None = None,
 
     key = hashlib.sha256()
     for part in (f"fmi{fmi_version}", spec.name, shlex.join(cc), shlex.join(CFLAGS + LDLIBS), plat,
-                 _canonical(start_values),
+                 _canonical(start_values), _canonical(spec.sizes),
                  json.dumps(extra, sort_keys=True)):
         key.update(part.encode() + b"\0")
     for f in (Path(__file__), *common_files, *fmi_headers, *model_files):
@@ -740,15 +777,17 @@ def build_all(out_dir: Path, *, fmi_versions: Sequence[int] = (2, 3),
     return paths
 
 
-def resolve(model: str, fmi_version: int = 2, *, robot: str | Path | None = None) -> Path:
+def resolve(model: str, fmi_version: int = 2, *, robot: str | Path | None = None,
+            sizes: Mapping[str, int] | None = None) -> Path:
     """The cached FMU of the project model ``model`` (a folder of ``fmus/``), built if needed;
-    ``robot`` for a model generated per robot (``resolve("serial_arm", robot="puma560")``).
+    ``robot`` for a model generated per robot (``resolve("serial_arm", robot="puma560")``),
+    ``sizes`` for a model with named sizes (``resolve("dc_motor", sizes={"n": 6})``).
 
     Raises :class:`UserError` listing the available models when there is no such folder.
     """
     if model not in available_models() and model not in robot_models():
         raise UserError(f"unknown FMU model '{model}'; available: {_model_list()}")
-    return build(model, fmi_version=fmi_version, robot=robot)
+    return build(model, fmi_version=fmi_version, robot=robot, sizes=sizes)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -479,14 +479,38 @@ def _fmu_path(spec: ComponentSpec, file: str) -> str:
     if _is_path(spec.ref):
         return spec.ref
     from . import fmu_build
+    sizes = _fmu_sizes(spec, file)
     try:
-        return str(fmu_build.resolve(spec.ref, spec.fmi_version, robot=spec.robot))
+        return str(fmu_build.resolve(spec.ref, spec.fmi_version, robot=spec.robot, sizes=sizes))
     except BuildError:
         raise
     except RobotModelError as exc:
         raise _err(str(exc), file, f"{spec.where}.robot") from None
     except UserError as exc:
         raise _err(str(exc), file, f"{spec.where}.fmu") from None
+
+
+def _fmu_sizes(spec: ComponentSpec, file: str) -> dict[str, int] | None:
+    """The named sizes (``[model] sizes`` of its model.toml) of a project FMU, from the lengths of
+    the vectors given in ``params`` (``R_a = [1.16, 1.16, 1.16]`` builds ``dc_motor`` with n = 3);
+    None for a model without named sizes."""
+    from . import fmu_build
+    if spec.robot is not None or spec.ref not in fmu_build.available_models():
+        return None
+    model = fmu_build.load_model(fmu_build.FMUS_DIR / spec.ref)
+    if not model.sized:
+        return None
+    sizes: dict[str, tuple[int, str]] = {}
+    for key, value in spec.params.items():
+        size = model.sized.get(key)
+        if size is None or not isinstance(value, list) or not value:
+            continue
+        if size in sizes and sizes[size][0] != len(value):
+            n, other = sizes[size]
+            raise _err(f"'{key}' has {len(value)} entries but '{other}' has {n}: the vectors of "
+                       f"size {size} must have the same length", file, f"{spec.where}.params.{key}")
+        sizes.setdefault(size, (len(value), key))
+    return {k: n for k, (n, _) in sizes.items()} or None
 
 
 def _fmu_defaults(comps: list[ComponentSpec], file: str) -> dict[str, tuple[float, str]]:

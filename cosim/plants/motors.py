@@ -28,8 +28,13 @@ from ..registry import register
 RE40_R_A, RE40_K_T, GEAR = 1.16, 60.3e-3, 100.0
 
 
-def _vec(value: float):
-    return field(default_factory=lambda: np.array([value, value]))
+def _scalar(value: float):
+    return field(default_factory=lambda: np.array([value]))
+
+
+def _joints(n: int | None, longest: int) -> int:
+    """n if given, else the longest parameter, else 2 (the two-link arm)."""
+    return n if n is not None else (longest if longest > 1 else 2)
 
 
 @register("torque_drive")
@@ -38,25 +43,28 @@ class TorqueDrive(PythonBlock):
 
     Ports: inputs ``tau_cmd`` (n, N.m, joint side) and ``dq`` (n, rad/s, joint side); output ``u``
     (n, V), which depends on both at the same instant (direct feedthrough). Parameters are the
-    drive's own idea of the motors (default: two RE40 with a 100:1 gear); a size-1 entry applies to
-    every joint, n is the largest size.
+    drive's own idea of the motors (default: the RE40 with a 100:1 gear); a one-entry parameter
+    applies to every joint. n is the longest parameter, or ``n``, or 2 (the two-link arm).
     """
 
     @params_dataclass
     class Params:
-        R_a: Vector = _vec(RE40_R_A)    # armature resistance, Ohm
-        K_T: Vector = _vec(RE40_K_T)    # torque constant, N.m/A
-        K_e: Vector = _vec(RE40_K_T)    # back-emf constant, V.s/rad (= K_T in SI units)
-        G: Vector = _vec(GEAR)          # gear ratio: motor angle = G x joint angle
+        R_a: Vector = _scalar(RE40_R_A)    # armature resistance, Ohm
+        K_T: Vector = _scalar(RE40_K_T)    # torque constant, N.m/A
+        K_e: Vector = _scalar(RE40_K_T)    # back-emf constant, V.s/rad (= K_T in SI units)
+        G: Vector = _scalar(GEAR)          # gear ratio: motor angle = G x joint angle
+        n: int | None = None               # number of joints (default: see the class)
 
         def __post_init__(self):
             names = ("R_a", "K_T", "K_e", "G")
             sizes = {k: np.atleast_1d(getattr(self, k)).size for k in names}
-            n = max(sizes.values())
+            n = _joints(self.n, max(sizes.values()))
+            if n < 1:
+                raise ValueError(f"n = {n}: expected the number of joints, >= 1")
             for k in names:
                 if sizes[k] not in (1, n):
-                    raise ValueError(f"{k} has {sizes[k]} entries, but another motor parameter has "
-                                     f"{n}: give 1 or {n}")
+                    raise ValueError(f"{k} has {sizes[k]} entries, expected 1 or n = {n} "
+                                     "(the longest motor parameter, or n)")
             for k, ok, what in (("R_a", np.greater, "> 0"), ("K_T", np.greater, "> 0"),
                                 ("K_e", np.greater_equal, ">= 0"), ("G", np.greater, "> 0")):
                 x = np.atleast_1d(getattr(self, k))
@@ -67,7 +75,7 @@ class TorqueDrive(PythonBlock):
         super().__init__(name, params, rate=rate)
         p = self.params
         vals = [np.atleast_1d(np.asarray(getattr(p, k), float)) for k in ("R_a", "K_T", "K_e", "G")]
-        n = max(v.size for v in vals)
+        n = _joints(p.n, max(v.size for v in vals))
         R_a, K_T, K_e, G = (np.broadcast_to(v, (n,)).copy() for v in vals)
         self._k_tau = R_a / (G * K_T)   # V per N.m of joint torque
         self._k_dq = G * K_e            # V per rad/s of joint velocity (the back-emf)

@@ -9,10 +9,18 @@
 
 #include <math.h>
 
+/* n motors; a variable of size 1 is a scalar field of ModelVars, so elements are addressed through
+ * AT(x, k) for every n. */
+#ifdef N_R_a
 #define NM N_R_a
-#if NM < 2 || N_L_a != NM || N_K_T != NM || N_K_e != NM || N_G != NM || N_u_max != NM || \
-    N_i_max != NM || N_i0 != NM || N_u != NM || N_dq != NM || N_tau != NM || N_i != NM || N_u_a != NM
-#error "model.toml: every vector must have the same size n >= 2 (size 1 would be a scalar field)"
+#define AT(x, k) ((x)[k])
+#if N_L_a != NM || N_K_T != NM || N_K_e != NM || N_G != NM || N_u_max != NM || N_i_max != NM || \
+    N_i0 != NM || N_u != NM || N_dq != NM || N_tau != NM || N_i != NM || N_u_a != NM
+#error "model.toml: every vector must have the size n"
+#endif
+#else
+#define NM 1
+#define AT(x, k) (x)
 #endif
 
 static double clip(double x, double limit) {
@@ -20,27 +28,35 @@ static double clip(double x, double limit) {
     return x > limit ? limit : (x < -limit ? -limit : x);
 }
 
+/* The first parameter of motor k outside its range, or NULL. */
+static const char *bad_parameter(const ModelVars *v, int k, double *value) {
+    const struct { const char *name; double x; int positive; } p[] = {
+        {"R_a", AT(v->R_a, k), 1}, {"L_a", AT(v->L_a, k), 0}, {"K_T", AT(v->K_T, k), 1},
+        {"K_e", AT(v->K_e, k), 0}, {"G", AT(v->G, k), 1}, {"u_max", AT(v->u_max, k), 0},
+        {"i_max", AT(v->i_max, k), 0},
+    };
+    for (size_t j = 0; j < sizeof p / sizeof p[0]; j++)
+        if (!isfinite(p[j].x) || (p[j].positive ? !(p[j].x > 0.0) : !(p[j].x >= 0.0))) {
+            *value = p[j].x;
+            return p[j].name;
+        }
+    return NULL;
+}
+
 CosimStatus model_initialize(Model *m) {
     ModelVars *v = &m->v;
     for (int k = 0; k < NM; k++) {
-        const char *bad = NULL;
-        double val = 0.0;
-        if (!(v->R_a[k] > 0.0)) bad = "R_a", val = v->R_a[k];
-        else if (!(v->L_a[k] >= 0.0) || isinf(v->L_a[k])) bad = "L_a", val = v->L_a[k];
-        else if (!(v->K_T[k] > 0.0) || isinf(v->K_T[k])) bad = "K_T", val = v->K_T[k];
-        else if (!(v->K_e[k] >= 0.0) || isinf(v->K_e[k])) bad = "K_e", val = v->K_e[k];
-        else if (!(v->G[k] > 0.0) || isinf(v->G[k])) bad = "G", val = v->G[k];
-        else if (!(v->u_max[k] >= 0.0)) bad = "u_max", val = v->u_max[k];
-        else if (!(v->i_max[k] >= 0.0)) bad = "i_max", val = v->i_max[k];
-        else if (!isfinite(v->i0[k])) bad = "i0", val = v->i0[k];
+        double x;
+        const char *bad = bad_parameter(v, k, &x);
         if (bad)
             return cosim_log(m, COSIM_ERROR, "motor %d: %s = %g; expected R_a, K_T, G > 0 and "
-                             "L_a, K_e, u_max, i_max >= 0 (finite)", k + 1, bad, val);
-        if (v->i_max[k] > 0.0 && fabs(v->i0[k]) > v->i_max[k])
-            return cosim_log(m, COSIM_ERROR, "motor %d: i0 = %g is beyond the current limit "
-                             "i_max = %g", k + 1, v->i0[k], v->i_max[k]);
-        v->i[k] = v->i0[k];
-        v->u_a[k] = clip(v->u[k], v->u_max[k]);  /* before the first step: the u set so far */
+                             "L_a, K_e, u_max, i_max >= 0 (finite)", k + 1, bad, x);
+        const double i0 = AT(v->i0, k), i_max = AT(v->i_max, k);
+        if (!isfinite(i0) || (i_max > 0.0 && fabs(i0) > i_max))
+            return cosim_log(m, COSIM_ERROR, "motor %d: i0 = %g; expected a finite current within "
+                             "the limit i_max = %g (0: none)", k + 1, i0, i_max);
+        AT(v->i, k) = i0;
+        AT(v->u_a, k) = clip(AT(v->u, k), AT(v->u_max, k));  /* before the first step: the u so far */
     }
     return COSIM_OK;
 }
@@ -48,24 +64,24 @@ CosimStatus model_initialize(Model *m) {
 CosimStatus model_step(Model *m, double t, double h) {
     ModelVars *v = &m->v;
     for (int k = 0; k < NM; k++) {
-        const double u = clip(v->u[k], v->u_max[k]);
-        const double i_inf = (u - v->G[k] * v->K_e[k] * v->dq[k]) / v->R_a[k];
+        const double R_a = AT(v->R_a, k), L_a = AT(v->L_a, k);
+        const double u = clip(AT(v->u, k), AT(v->u_max, k));
+        const double i_inf = (u - AT(v->G, k) * AT(v->K_e, k) * AT(v->dq, k)) / R_a;
         double i = i_inf;
-        if (v->L_a[k] > 0.0)  /* -expm1(-x) = 1 - exp(-x) without cancellation for small x */
-            i = v->i[k] + (i_inf - v->i[k]) * -expm1(-h * v->R_a[k] / v->L_a[k]);
-        i = clip(i, v->i_max[k]);
+        if (L_a > 0.0)  /* -expm1(-x) = 1 - exp(-x) without cancellation for small x */
+            i = AT(v->i, k) + (i_inf - AT(v->i, k)) * -expm1(-h * R_a / L_a);
+        i = clip(i, AT(v->i_max, k));
         if (!isfinite(i))
             return cosim_log(m, COSIM_ERROR, "motor %d: the current is not finite after the step "
-                             "from t = %g (u = %g, dq = %g)", k + 1, t, v->u[k], v->dq[k]);
-        v->i[k] = i;
-        v->u_a[k] = u;
+                             "from t = %g (u = %g, dq = %g)", k + 1, t, AT(v->u, k), AT(v->dq, k));
+        AT(v->i, k) = i;
+        AT(v->u_a, k) = u;
     }
     return COSIM_OK;
 }
 
 void model_outputs(Model *m) {
     ModelVars *v = &m->v;
-    for (int k = 0; k < NM; k++) {
-        v->tau[k] = v->G[k] * v->K_T[k] * v->i[k];
-    }
+    for (int k = 0; k < NM; k++)
+        AT(v->tau, k) = AT(v->G, k) * AT(v->K_T, k) * AT(v->i, k);
 }

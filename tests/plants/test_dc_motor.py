@@ -23,13 +23,13 @@ from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 
 import cosim
-from cosim.errors import FMUError, ScenarioError
+from cosim.errors import FMUError, ScenarioError, UserError
 from cosim.fmu_build import build
 
 VERSIONS = pytest.mark.parametrize("fmi_version", [2, 3], ids=["fmi2", "fmi3"])
 H = 1e-3                                              # communication step, s
 RE40 = dict(R_a=1.16, L_a=0.33e-3, K_T=60.3e-3, G=100.0)  # maxon RE40 148877 datasheet, 100:1 gear
-N = 2                                                 # motors in the shipped model.toml
+N = 2                                                 # motors by default (model.toml's n)
 
 
 @pytest.fixture(scope="module")
@@ -38,10 +38,11 @@ def motor_fmus(fmu_cache) -> dict[int, Path]:
 
 
 class Motor:
-    """One dc_motor instance; variables by model.toml name, vectors of N values."""
+    """One dc_motor instance of n motors; variables by model.toml name, vectors of n values (a
+    number is broadcast)."""
 
-    def __init__(self, path: Path, fmi_version: int) -> None:
-        self.v = fmi_version
+    def __init__(self, path: Path, fmi_version: int, n: int = N) -> None:
+        self.v, self.n = fmi_version, n
         md = fmpy.read_model_description(str(path))
         self.vr: dict[str, list[int]] = {}
         for var in md.modelVariables:
@@ -66,7 +67,7 @@ class Motor:
         self.t = 0.0
 
     def set(self, name: str, values) -> None:
-        values = [float(x) for x in np.broadcast_to(values, (N,))]
+        values = [float(x) for x in np.broadcast_to(values, (self.n,))]
         if self.v == 2:
             self.fmu.setReal(self.vr[name], values)
         else:
@@ -75,7 +76,7 @@ class Motor:
     def get(self, name: str) -> np.ndarray:
         if self.v == 2:
             return np.array(self.fmu.getReal(self.vr[name]))
-        return np.array(self.fmu.getFloat64(self.vr[name], nValues=N))
+        return np.array(self.fmu.getFloat64(self.vr[name], nValues=self.n))
 
     def initialize(self, **params) -> None:
         if self.v == 2:
@@ -107,8 +108,10 @@ def motor(motor_fmus):
     """``motor(fmi_version)`` -> a fresh :class:`Motor`, freed after the test."""
     opened: list[Motor] = []
 
-    def open_(fmi_version: int) -> Motor:
-        opened.append(Motor(motor_fmus[fmi_version], fmi_version))
+    def open_(fmi_version: int, n: int = N) -> Motor:
+        path = motor_fmus[fmi_version] if n == N else build("dc_motor", fmi_version=fmi_version,
+                                                              sizes={"n": n})
+        opened.append(Motor(path, fmi_version, n))
         return opened[-1]
 
     yield open_
@@ -116,10 +119,10 @@ def motor(motor_fmus):
         m.close()
 
 
-def held_inputs(steps: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def held_inputs(steps: int, seed: int = 1, n: int = N) -> tuple[np.ndarray, np.ndarray]:
     """Piecewise-constant voltages (V) and joint velocities (rad/s), one row per step."""
     rng = np.random.default_rng(seed)
-    return rng.uniform(-48.0, 48.0, (steps, N)), rng.uniform(-3.0, 3.0, (steps, N))
+    return rng.uniform(-48.0, 48.0, (steps, n)), rng.uniform(-3.0, 3.0, (steps, n))
 
 
 # -- the model description ---------------------------------------------------------------------
@@ -153,6 +156,29 @@ def test_held_input_matches_the_closed_form_solution(motor, fmi_version, mu):
         i = i_inf + (i - i_inf) * np.exp(-H / mu)
         np.testing.assert_allclose(m.get("i"), i, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(m.get("tau"), G * K * i, rtol=1e-12, atol=1e-12)
+
+
+@VERSIONS
+@pytest.mark.parametrize("n", [1, 5])
+def test_number_of_motors_is_a_build_size(motor, fmi_version, n):
+    """sizes={"n": n} builds n motors (n = 1: scalar variables), each stepping by the closed form."""
+    mu = np.linspace(1e-4, 1e-2, n)
+    m = motor(fmi_version, n)
+    m.initialize(L_a=mu * RE40["R_a"])
+    u, dq = held_inputs(5, seed=4, n=n)
+    i, emf = np.zeros(n), RE40["G"] * RE40["K_T"]
+    for k in range(len(u)):
+        m.step(u[k], dq[k])
+        i_inf = (u[k] - emf * dq[k]) / RE40["R_a"]
+        i = i_inf + (i - i_inf) * np.exp(-H / mu)
+        np.testing.assert_allclose(m.get("i"), i, rtol=1e-12)
+
+
+def test_build_sizes_are_checked():
+    with pytest.raises(UserError, match="'m' is not a size of .*; expected n"):
+        build("dc_motor", sizes={"m": 3})
+    with pytest.raises(UserError, match="'n' must be an integer >= 1, got 0"):
+        build("dc_motor", sizes={"n": 0})
 
 
 @VERSIONS
@@ -239,6 +265,20 @@ def test_drive_and_motor_lag_the_command_as_a_first_order_filter(tmp_path, fmi_v
     np.testing.assert_allclose(res["motor.tau"], expected, atol=1e-9)
 
 
+def test_a_scenario_builds_as_many_motors_as_its_parameters_have_entries(tmp_path):
+    path = tmp_path / "three.toml"
+    path.write_text(DRIVE_SCENARIO.replace("[1.0, -2.0]", "[1.0, -2.0, 0.5]")
+                    .replace("[3.0, -1.0]", "[3.0, -1.0, 2.0]")
+                    .replace('block = "torque_drive"', 'block = "torque_drive"\nparams = { n = 3 }')
+                    .replace("[%(L_a)r, %(L_a)r]", "[1e-3, 1e-3, 2e-3]")
+                    % {"fmi_version": 3})
+    res = cosim.run(path, log=False)
+    assert res.status == "completed", res.message
+    mu = np.array([1e-3, 1e-3, 2e-3]) / RE40["R_a"]
+    np.testing.assert_allclose(res["motor.tau"][-1], [1.0, -2.0, 0.5] * -np.expm1(-0.05 / mu),
+                               rtol=1e-12)
+
+
 def test_drive_with_a_wrong_resistance_scales_the_torque(tmp_path):
     """A drive that believes R_a is 20 % higher delivers 20 % more torque in steady state."""
     res = run_drive(tmp_path, 1e-4, overrides={"components.drive.params.R_a": [1.392, 1.392]})
@@ -287,17 +327,20 @@ def test_bad_motor_parameter_is_refused_by_name(motor, fmi_version, name, value)
 
 
 def test_bad_parameters_in_a_scenario_are_one_line_errors(tmp_path, capfd):
-    # motor parameters of another size than the FMU's
+    # motor vectors of different lengths (the FMU is built with n = the length of its vectors)
     with pytest.raises(ScenarioError) as exc:
         run_drive(tmp_path, 1e-3, overrides={"components.motor.params.R_a": [1.0, 1.0, 1.0]})
-    assert "components.motor.params.R_a" in str(exc.value) and "\n" not in str(exc.value)
-    # drive parameters of different sizes, and a negative resistance
-    for value, words in (([1.0, 1.0, 1.0], "R_a has 3 entries"), ([-1.0, 1.16], "R_a = [-1.0, 1.16]")):
+    msg = str(exc.value)
+    assert "components.motor.params.R_a" in msg and "'R_a' has 3 entries but 'L_a' has 2" in msg
+    assert "\n" not in msg, msg
+    # drive parameters of different lengths, and a negative resistance
+    for value, words in (([1.0, 1.0, 1.0], "R_a has 3 entries, expected 1 or n = 2"),
+                         ([-1.0, 1.16], "R_a = [-1.0, 1.16]: every entry must be finite and > 0")):
         with pytest.raises(ScenarioError) as exc:
-            run_drive(tmp_path, 1e-3, overrides={"components.drive.params.R_a": value})
+            run_drive(tmp_path, 1e-3, overrides={"components.drive.params.R_a": value,
+                                                 "components.drive.params.n": 2})
         msg = str(exc.value)
-        assert "components.drive.params" in msg and "\n" not in msg, msg
-        assert words in msg or "K_T has 2 entries" in msg, msg
+        assert "components.drive.params" in msg and words in msg and "\n" not in msg, msg
     # a negative resistance in the FMU: the run stops, the FMU's one-line reason names it
     capfd.readouterr()
     with pytest.raises(FMUError):
