@@ -24,8 +24,9 @@ from fmpy.validation import validate_fmu
 
 import cosim
 from cosim.errors import FMUError, ScenarioError, UserError
-from cosim.fmu_build import build
+from cosim.fmu_build import FMUS_DIR, build, load_model
 
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 VERSIONS = pytest.mark.parametrize("fmi_version", [2, 3], ids=["fmi2", "fmi3"])
 H = 1e-3                                              # communication step, s
 RE40 = dict(R_a=1.16, L_a=0.33e-3, K_T=60.3e-3, G=100.0)  # maxon RE40 148877 datasheet, 100:1 gear
@@ -174,11 +175,35 @@ def test_number_of_motors_is_a_build_size(motor, fmi_version, n):
         np.testing.assert_allclose(m.get("i"), i, rtol=1e-12)
 
 
-def test_build_sizes_are_checked():
+@VERSIONS
+def test_state_can_be_restored(motor, fmi_version):
+    """The whole state is in the model variables: a restored state repeats the same step."""
+    m = motor(fmi_version)
+    m.initialize()
+    m.step([10.0, -5.0], [1.0, 0.0])
+    state = m.fmu.getFMUState()
+    m.step([20.0, 5.0], [0.0, 1.0])
+    first = m.get("i")
+    m.fmu.setFMUState(state)
+    m.t -= H
+    m.step([20.0, 5.0], [0.0, 1.0])
+    np.testing.assert_array_equal(m.get("i"), first)
+    m.fmu.freeFMUState(state)
+
+
+def test_build_sizes_are_checked(tmp_path):
     with pytest.raises(UserError, match="'m' is not a size of .*; expected n"):
         build("dc_motor", sizes={"m": 3})
     with pytest.raises(UserError, match="'n' must be an integer >= 1, got 0"):
         build("dc_motor", sizes={"n": 0})
+    copy = tmp_path / "dc_motor"
+    shutil.copytree(FMUS_DIR / "dc_motor", copy)
+    toml = copy / "model.toml"
+    toml.write_text(toml.read_text().replace('R_a   = { vr = 100, causality = "parameter", size = "n"',
+                                             'R_a   = { vr = 100, causality = "parameter", size = "m"'))
+    with pytest.raises(UserError, match="variable 'R_a': size 'm' is not declared in "
+                                        r"\[model\] sizes \(n\)"):
+        load_model(copy)
 
 
 @VERSIONS
@@ -277,6 +302,18 @@ def test_a_scenario_builds_as_many_motors_as_its_parameters_have_entries(tmp_pat
     mu = np.array([1e-3, 1e-3, 2e-3]) / RE40["R_a"]
     np.testing.assert_allclose(res["motor.tau"][-1], [1.0, -2.0, 0.5] * -np.expm1(-0.05 / mu),
                                rtol=1e-12)
+
+
+def test_motor_scenario_tracks_like_the_rigid_arm():
+    """Theorem 4: at the RE40's mu = 0.28 ms the motors change the tracking of Example 9.2 little."""
+    err = {}
+    for name in ("slotine_li_2link", "slotine_li_2link_motor"):
+        res = cosim.run(SCENARIOS / f"{name}.toml", t_end=3.0, log=False)
+        assert res.status == "completed", res.message
+        sel = res.time >= 2.0
+        err[name] = np.abs(res["robot.q"] - res["reference.q_d"])[sel].max(0)
+    assert np.all(np.degrees(err["slotine_li_2link_motor"]) < [0.5, 0.25]), err
+    np.testing.assert_allclose(err["slotine_li_2link_motor"], err["slotine_li_2link"], rtol=0.25)
 
 
 def test_drive_with_a_wrong_resistance_scales_the_torque(tmp_path):
