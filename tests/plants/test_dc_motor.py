@@ -134,8 +134,7 @@ def test_fmu_validates_and_declares_no_direct_feedthrough(motor_fmus, fmi_versio
     assert validate_fmu(path) == []
     md = fmpy.read_model_description(path)
     assert md.coSimulation.canGetAndSetFMUstate
-    outputs = [u for u in md.outputs]
-    assert outputs and all(u.dependencies == [] for u in outputs)
+    assert md.outputs and all(out.dependencies == [] for out in md.outputs)
 
 
 # -- exact integration of the electrical mode --------------------------------------------------
