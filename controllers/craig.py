@@ -1,0 +1,106 @@
+"""Craig, Hsu & Sastry adaptive computed torque (Craig, Hsu & Sastry 1987; tutorial section 3.2,
+eqs. 42-55, Theorem 1).
+
+    a   = q_d'' - K_v e' - K_p e                                            (38, 40)
+    tau = D(q; th) a + C(q, q'; th) q' + g(q; th) = Y(q, q', q', a) th      (42, 43)
+    th' = -Gamma^-1 Y(q, q', q'')^T D(q; th)^-1 (e' + lambda_P e)            (49)
+
+with th = theta_hat. The error equation is D_hat (e'' + K_v e' + K_p e) = Y(q, q', q'') theta_tilde
+(45), i.e. x' = A x + B Phi theta_tilde with x = (e, e'), Phi = D_hat^-1 Y(q, q', q'') (46, 47).
+P solves A^T P + P A + Q = 0 (50) with Q = diag(2 K_p lambda_P, 2 (K_v - lambda_P)), so that
+B^T P x = e' + lambda_P e (0 < lambda_P < K_v; K_p = 100, K_v = 20, lambda_P = 5 give
+P = [[200, 5], [5, 1]] per joint). V = x^T P x + theta_tilde^T Gamma theta_tilde (52) has
+V' = -x^T Q x (54): x -> 0 (51), theta_hat bounded. OCR repairs: eq. 42 has C_hat (the text says
+"replacing D, C, g by their estimates", and eq. 44 has it); eq. 49 prints theta_tilde' for
+theta_hat' and eq. 53 Gamma theta_tilde for Gamma theta_tilde'.
+
+Projection. The law needs D_hat^-1 bounded, which the paper leaves to "a modification of the
+update (Craig 1988)". For the two-link arm, det D(q; a) = a2 (a1 - a2) - (a3 cos q2 + a4 sin q2)^2,
+so D(q; a) > 0 for every q iff a2 > 0 and a2 (a1 - a2) > a3^2 + a4^2. The update is projected
+(Krstic, Kanellakopoulos & Kokotovic 1995, App. E; Ioannou & Sun 1996, sec. 4.4.2) onto the convex
+set g(a) = sqrt((2 a2 - a1)^2 + 4 a3^2 + 4 a4^2 + 4 epsilon) - a1 <= 0, i.e.
+a2 (a1 - a2) >= a3^2 + a4^2 + epsilon with a1 >= 0, on which
+lambda_min(D) >= epsilon / (a1 + a2 + 2 sqrt(a3^2 + a4^2)); the estimate stays in {g <= delta}
+(a boundary layer; still D > 0 for a1 < 5), and V' <= -x^T Q x keeps its sign. theta_hat0 must
+lie in the set (0 does not: D_hat would be singular). For other models no such set is built here
+(a box checked on a q grid would be conservative and costly), so the law refuses them. If D_hat
+nevertheless loses positive definiteness (a sampled update overshooting the layer), the run stops
+as a divergence, naming the time and the estimate.
+
+Measured: q, q' and q'' (the update only; the arm's ddq is one step old, the acceleration at
+t_k with tau_{k-1} held: an O(h) error in Phi).
+
+Why sampling hurts. The projection acts on the rate at t_k only, and not at all inside the set
+(g < 0), while the rate scales with D_hat^-1, largest near the boundary (lambda_min(D_hat) >=
+epsilon / (a1 + a2 + 2 sqrt(a3^2 + a4^2)), about 0.02 at epsilon = 0.1): one forward-Euler step
+can then carry the estimate across the whole layer. Measured on Example 9.2's trajectory at
+1 kHz with the tutorial's gains (Gamma_inv = diag(0.03, 0.05, 0.1, 0.3), epsilon = 0.1): the
+estimate reaches the layer at 0.56 s, and at 0.79 s one step takes it from g = 0.0004 to
+g = 0.07 > delta, lambda_min(D_hat) from 0.05 to 0.007, and D_hat is indefinite the step after;
+at 2 kHz the same happens at 1.27 s. A smaller step (4 kHz) or a larger margin (epsilon = 0.5:
+lambda_min(D_hat) stays above 0.08) restores what Theorem 1 says; without the projection D_hat
+becomes indefinite whatever the step. If D_hat loses positive definiteness the run stops as a
+divergence, naming the time and the estimate. The scenario says which settings it ships.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cosim.errors import DivergedError
+from cosim.params import Gain
+from cosim.registry import register
+
+from ._outer_loop import OuterLoopAdaptive
+from .base import Law, lyapunov_P
+
+
+@register("craig")
+class Craig(OuterLoopAdaptive):
+    """Craig-Hsu-Sastry, eqs. 42-49, with projection keeping D_hat > 0. Measures q, dq, ddq."""
+
+    class Params(OuterLoopAdaptive.Params):
+        lambda_P: Gain = 5.0
+        epsilon: float = 0.1    # margin of the projection set
+        delta: float = 0.01     # its boundary layer
+
+    def setup(self):
+        P = self.params
+        if P.model != "slotine_li_2link":
+            raise ValueError(f"model must be slotine_li_2link: craig keeps D(q; theta_hat) positive "
+                             f"definite by a projection built for that arm only, got {P.model!r}")
+        for k in ("epsilon", "delta"):
+            if not getattr(P, k) > 0:
+                raise ValueError(f"{k} must be > 0 (the projection's margin and layer), got {getattr(P, k):g}")
+        self.P = lyapunov_P(self.K_p, self.K_v, self.lambda_P)
+        self.projection_delta = P.delta
+
+    def theta_hat_initial(self):
+        th = self.vector("theta_hat0", self.params.theta_hat0, self.model.theta)
+        g = self.constraint(th)[0]
+        if g > 0:
+            raise ValueError(f"theta_hat0 = {np.array2string(th, precision=4)} lies outside the projection set "
+                             f"a2 (a1 - a2) >= a3^2 + a4^2 + epsilon (epsilon = {self.params.epsilon:g}; "
+                             f"g = {g:.3g} > 0): D(q; theta_hat) must start positive definite")
+        return th
+
+    def constraint(self, th):
+        b = 2.0 * th[1] - th[0]
+        R = math.sqrt(b * b + 4.0 * (th[2] * th[2] + th[3] * th[3] + self.params.epsilon))
+        return R - th[0], np.array([-b / R - 1.0, 2.0 * b / R, 4.0 * th[2] / R, 4.0 * th[3] / R])
+
+    def law(self, t, s, theta_hat):
+        a = self.outer(s)                                                   # (38, 40)
+        Dh = self.model.inertia(s.q, theta_hat)
+        if not (Dh[0, 0] > 0 and Dh[0, 0] * Dh[1, 1] - Dh[0, 1] * Dh[1, 0] > 0):
+            raise DivergedError(f"diverged at t = {t:.6g} s: D(q; theta_hat) is not positive definite "
+                                f"(theta_hat = {np.array2string(theta_hat, precision=4)}, q2 = {s.q[1]:.4g} rad)",
+                                time=t, block=self.name)
+        sP = s.de + self.lambda_P.dot(s.e)                                  # B^T P x
+        Y = self.model.regressor(s.q, s.dq, s.dq, s.ddq)                    # Y(q, q', q'')
+        x = np.concatenate((s.e, s.de))
+        return Law(tau=self.model.regressor(s.q, s.dq, s.dq, a).dot(theta_hat),   # (42, 43)
+                   rho=-np.linalg.solve(Dh, sP).dot(Y),                     # (49)
+                   err=sP, V=float(x.dot(self.P.dot(x))))                   # (52)
