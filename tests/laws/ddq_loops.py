@@ -11,6 +11,7 @@ the arm's a1..a4 (A_TRUE); theta0 the laws' prior.
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -119,24 +120,55 @@ def continuous(loop, th0, t_end, traj="ex92", **kw):
     return sol
 
 
-def sampled(loop, th0, t_end, h, traj="ex92", limit=1e6):
+def _rk4(q, dq, tau, t0, h, n):
+    """The arm over [t0, t0 + h] with tau held: n classical RK4 substeps."""
+    x, dt = np.concatenate([q, dq]), h / n
+    f = lambda x: np.concatenate([x[2:], forward(A_TRUE, x[:2], x[2:], tau)])  # noqa: E731
+    for _ in range(n):
+        k1 = f(x)
+        k2 = f(x + 0.5 * dt * k1)
+        k3 = f(x + 0.5 * dt * k2)
+        k4 = f(x + dt * k3)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x[:2], x[2:]
+
+
+def sampled(loop, th0, t_end, h, traj="ex92", limit=1e6, substeps=2):
     """The loop as the master runs it: at t_k the controller reads q_k, q'_k and the arm's
     q''_k = forward(q_k, q'_k, tau_{k-1}) (tau_{-1} = 0), holds tau_k over [t_k, t_k + h] and
-    steps theta_hat by forward Euler. Returns (t, q, th, diverged_at or None)."""
+    steps theta_hat by forward Euler; the arm by RK4. Returns (t, q, th, t at which |tau| first
+    exceeds ``limit``, or None)."""
     tau_f, rate, _ = loop
     ref = trajectory(traj)
-    n = int(round(t_end / h))
     q, dq, th, tau = np.zeros(2), np.zeros(2), np.array(th0, dtype=float), np.zeros(2)
-    T, Q, TH = [0.0], [q.copy()], [th.copy()]
-    for k in range(n):
+    T, Q, TH = [0.0], [q], [th]
+    for k in range(int(round(t_end / h))):
         t = k * h
         ddq = forward(A_TRUE, q, dq, tau)
         tau = tau_f(ref, t, q, dq, th, ddq)
         if not np.all(np.isfinite(tau)) or np.abs(tau).max() > limit:
             return np.array(T), np.array(Q), np.array(TH), t
         th = th + h * rate(ref, t, q, dq, ddq, th)
-        s = solve_ivp(lambda _, x: np.concatenate([x[2:], forward(A_TRUE, x[:2], x[2:], tau)]),
-                      (t, t + h), np.concatenate([q, dq]), method="DOP853", rtol=1e-10, atol=1e-12)
-        q, dq = s.y[:2, -1], s.y[2:, -1]
-        T.append(t + h); Q.append(q.copy()); TH.append(th.copy())
+        q, dq = _rk4(q, dq, tau, t, h, substeps)
+        T.append(t + h); Q.append(q); TH.append(th)
     return np.array(T), np.array(Q), np.array(TH), None
+
+
+def diverged_at(res):
+    """The time in a diverged run's message ("diverged at t = 0.067 s: ...")."""
+    m = re.search(r"diverged at t = ([0-9.eE+-]+) s", res.message or "")
+    assert res.status == "diverged" and m, (res.status, res.message)
+    return float(m.group(1))
+
+
+def first_unstable_time(sol, th0, t_end, n=2001):
+    """The first time the fixed-point iteration q''_{k+1} = M q''_k + ... of the sampled loop
+    (M = D^-1 D(q; theta_hat - theta0), the same for C3 and C4) has spectral radius >= 1 along
+    the continuous solution ``sol`` (None: never before t_end)."""
+    for t in np.linspace(0.0, t_end, n):
+        z = sol.sol(t)
+        D, _ = D_C(A_TRUE, z[:2], z[2:4])
+        Dd, _ = D_C(z[4:] - np.asarray(th0), z[:2], z[2:4])
+        if np.abs(np.linalg.eigvals(np.linalg.solve(D, Dd))).max() >= 1.0:
+            return t
+    return None

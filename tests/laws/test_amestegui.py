@@ -1,0 +1,108 @@
+"""Amestegui et al. (tutorial eqs. 62-71, Theorem 2) on the two-link arm, Example 9.2's trajectory.
+
+Theorem 2: V = |theta_hat - theta|_Gamma^2 never increases (V' = -2 |eps|^2, so the integral of
+|eps|^2 is at most V(0) / 2) and e -> 0. The sampled loop (the arm's ddq one step old) keeps that at
+the scenario's settings (Gamma_inv = diag(0.1, 0.05, 0.01, 0.01), 2 kHz) up to O(h^2) per step; with
+the tutorial's Gamma_inv = diag(0.03, 0.05, 0.1, 0.3) it diverges within 0.1 s at every step tried,
+while the continuous loop (true q'', tests/laws/ddq_loops.py) tracks: a result of sampling, shown
+here with its cause (the fixed-point iteration for q'' leaves its stability region) and reproduced by
+an independent sampled loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controllers.amestegui import Amestegui
+from cosim.registry import register
+from ddq_loops import amestegui, continuous, diverged_at, first_unstable_time, sampled
+from family_runs import run
+from twolink_reference import A_TRUE, D_C, GAIN_92, THETA0, assert_first_order, trajectory
+
+G_SHIPPED = np.array([0.1, 0.05, 0.01, 0.01])
+FAST = {"components.robot.params.n_substeps": 2}
+TUTORIAL = dict(FAST, **{"controller.params.Gamma_inv": list(GAIN_92)})
+
+
+@register("amestegui_sign_flipped")
+class AmesteguiFlipped(Amestegui):
+    """Eq. 66 with the wrong sign, Delta theta_hat' = -Gamma^-1 Y^T eps (a negative control, tests only)."""
+
+    def law(self, t, s, theta_hat):
+        L = super().law(t, s, theta_hat)
+        return L._replace(rho=-L.rho)
+
+
+def test_gamma_distance_never_increases_and_the_error_vanishes():
+    rises, defects = [], []
+    for h in (5e-4, 2.5e-4):
+        res = run("amestegui", 2.0, h, **FAST)
+        assert res.status == "completed", res.message
+        tt = res["controller.theta_hat"] - A_TRUE
+        V = np.einsum("ij,j,ij->i", tt, 1.0 / G_SHIPPED, tt)           # eq. 69, independently
+        np.testing.assert_allclose(res["controller.V"][:, 0], V, rtol=1e-9)
+        dV = np.diff(V)
+        rises.append(max(dV.max(), 0.0))
+        assert dV.max() < 1e-5 * V[0], dV.max()
+        assert V[-1] < 0.3 * V[0], (V[0], V[-1])
+        # eq. 70 integrated: V(0) - V(T) = 2 int |eps|^2, eps = D0 (a - q'') (eq. 64) from the logs;
+        # the sampled eps differs by O(h) (its first samples answer the torque held before t = 0)
+        q, dq, ddq = res["robot.q"], res["robot.dq"], res["robot.ddq"]
+        ref = trajectory("ex92")
+        eps2 = 0.0
+        for t, qi, dqi, ai in zip(res.time, q, dq, ddq):
+            q_d, dq_d, ddq_d = ref(t)
+            a = ddq_d - 20.0 * (dqi - dq_d) - 100.0 * (qi - q_d)
+            eps = D_C(THETA0, qi, dqi)[0] @ (a - ai)
+            eps2 += h * eps @ eps
+        defects.append(abs(2 * eps2 / (V[0] - V[-1]) - 1))
+        e = np.abs(q - res["reference.q_d"])
+        n = len(e) // 6
+        assert e[-n:].max() < 0.1 * e[:n].max(), (e[:n].max(), e[-n:].max())
+    assert rises[1] < 0.35 * rises[0], rises                             # O(h^2) per step
+    assert defects[0] < 0.08 and defects[1] < 0.6 * defects[0], defects   # O(h)
+
+
+def test_update_with_the_sign_flipped_diverges():
+    res = run("amestegui", 2.0, 5e-4, **FAST, **{"controller.block": "amestegui_sign_flipped"})
+    assert diverged_at(res) < 2.0
+
+
+@pytest.fixture(scope="module")
+def tutorial_gain_loop():
+    """The continuous loop (true q'') with the tutorial's gain: it tracks."""
+    sol = continuous(amestegui(THETA0, G=GAIN_92), THETA0, 0.5)
+    assert sol.success, sol.message
+    return sol
+
+
+def test_sampling_divergence_with_the_tutorial_gain(tutorial_gain_loop):
+    """A result, not a bug: the continuous loop tracks; sampled, it diverges within 0.1 s at 1, 2
+    and 4 kHz, after the fixed-point iteration for q'' along the continuous solution has become
+    unstable (spectral radius of D^-1 D(q; theta_hat - theta0) >= 1); and an independent sampled
+    loop diverges at the same step."""
+    sol = tutorial_gain_loop
+    ref = trajectory("ex92")
+    t = np.linspace(0.25, 0.5, 26)
+    e = np.abs(sol.sol(t)[:2].T - np.array([ref(x)[0] for x in t]))
+    assert e.max() < 0.03, e.max()
+    t_unstable = first_unstable_time(sol, THETA0, 0.2)
+    assert t_unstable is not None and t_unstable < 0.03, t_unstable
+    times = [diverged_at(run("amestegui", 1.0, h, **TUTORIAL)) for h in (1e-3, 5e-4, 2.5e-4)]
+    assert all(t_unstable < td < 0.1 for td in times), (t_unstable, times)
+    _, _, _, t_ind = sampled(amestegui(THETA0, G=GAIN_92), THETA0, 0.2, 1e-3)
+    assert t_ind is not None and abs(t_ind - times[0]) <= 2e-3, (t_ind, times[0])
+
+
+def test_cosimulation_converges_to_the_monolithic_loop():
+    """q(t) co-simulated at the scenario's settings against the continuous loop (true q'', the
+    estimate integrated with the arm): O(h), halving with the step."""
+    sol = continuous(amestegui(THETA0, G=G_SHIPPED), THETA0, 1.0)
+    errs = []
+    for h in (5e-4, 2.5e-4, 1.25e-4):
+        res = run("amestegui", 1.0, h, **FAST)
+        assert res.status == "completed", res.message
+        errs.append(np.abs(res["robot.q"] - sol.sol(res.time)[:2].T).max())
+    assert errs[0] < 5e-3, errs
+    assert_first_order(errs)
