@@ -15,23 +15,15 @@ import numpy as np
 import pytest
 
 from controllers.amestegui import Amestegui
-from cosim.registry import register
-from ddq_loops import amestegui, continuous, diverged_at, first_unstable_time, sampled
+from ddq_checks import FAST, assert_converges_to_monolithic, divergence_times, sign_flipped, tracking_error
+from ddq_loops import amestegui, continuous, diverged_at, first_unstable_time
 from family_runs import run
-from twolink_reference import A_TRUE, D_C, GAIN_92, THETA0, assert_first_order, trajectory
+from twolink_reference import A_TRUE, D_C, GAIN_92, THETA0, trajectory
 
 G_SHIPPED = np.array([0.1, 0.05, 0.01, 0.01])
-FAST = {"components.robot.params.n_substeps": 2}
-TUTORIAL = dict(FAST, **{"controller.params.Gamma_inv": list(GAIN_92)})
+TUTORIAL = {"controller.params.Gamma_inv": list(GAIN_92)}
 
-
-@register("amestegui_sign_flipped")
-class AmesteguiFlipped(Amestegui):
-    """Eq. 66 with the wrong sign, Delta theta_hat' = -Gamma^-1 Y^T eps (a negative control, tests only)."""
-
-    def law(self, t, s, theta_hat):
-        L = super().law(t, s, theta_hat)
-        return L._replace(rho=-L.rho)
+AmesteguiFlipped = sign_flipped(Amestegui, "amestegui_sign_flipped")   # eq. 66
 
 
 def test_gamma_distance_never_increases_and_the_error_vanishes():
@@ -83,26 +75,15 @@ def test_sampling_divergence_with_the_tutorial_gain(tutorial_gain_loop):
     unstable (spectral radius of D^-1 D(q; theta_hat - theta0) >= 1); and an independent sampled
     loop diverges at the same step."""
     sol = tutorial_gain_loop
-    ref = trajectory("ex92")
-    t = np.linspace(0.25, 0.5, 26)
-    e = np.abs(sol.sol(t)[:2].T - np.array([ref(x)[0] for x in t]))
-    assert e.max() < 0.03, e.max()
+    assert tracking_error(sol, 0.25, 0.5) < 0.03
     t_unstable = first_unstable_time(sol, THETA0, 0.2)
     assert t_unstable is not None and t_unstable < 0.03, t_unstable
-    times = [diverged_at(run("amestegui", 1.0, h, **TUTORIAL)) for h in (1e-3, 5e-4, 2.5e-4)]
+    times = divergence_times("amestegui", amestegui(THETA0, G=GAIN_92), THETA0, (1e-3, 5e-4, 2.5e-4), TUTORIAL)
     assert all(t_unstable < td < 0.1 for td in times), (t_unstable, times)
-    _, _, _, t_ind = sampled(amestegui(THETA0, G=GAIN_92), THETA0, 0.2, 1e-3)
-    assert t_ind is not None and abs(t_ind - times[0]) <= 2e-3, (t_ind, times[0])
 
 
 def test_cosimulation_converges_to_the_monolithic_loop():
     """q(t) co-simulated at the scenario's settings against the continuous loop (true q'', the
     estimate integrated with the arm): O(h), halving with the step."""
     sol = continuous(amestegui(THETA0, G=G_SHIPPED), THETA0, 1.0)
-    errs = []
-    for h in (5e-4, 2.5e-4, 1.25e-4):
-        res = run("amestegui", 1.0, h, **FAST)
-        assert res.status == "completed", res.message
-        errs.append(np.abs(res["robot.q"] - sol.sol(res.time)[:2].T).max())
-    assert errs[0] < 5e-3, errs
-    assert_first_order(errs)
+    assert_converges_to_monolithic("amestegui", sol, (5e-4, 2.5e-4, 1.25e-4), 5e-3)

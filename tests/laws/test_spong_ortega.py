@@ -15,23 +15,15 @@ import numpy as np
 import pytest
 
 from controllers.spong_ortega import SpongOrtega
-from cosim.registry import register
-from ddq_loops import continuous, diverged_at, first_unstable_time, sampled, spong_ortega
+from ddq_checks import FAST, assert_converges_to_monolithic, divergence_times, sign_flipped, tracking_error
+from ddq_loops import continuous, diverged_at, first_unstable_time, spong_ortega
 from family_runs import run
-from twolink_reference import A_TRUE, GAIN_92, THETA0, assert_first_order, trajectory
+from twolink_reference import A_TRUE, GAIN_92, THETA0
 
 G_SHIPPED = np.array([0.1, 0.05, 0.01, 0.01])
-FAST = {"components.robot.params.n_substeps": 2}
-TUTORIAL = dict(FAST, **{"controller.params.Gamma_inv": list(GAIN_92)})
+TUTORIAL = {"controller.params.Gamma_inv": list(GAIN_92)}
 
-
-@register("spong_ortega_printed_sign")
-class SpongOrtegaPrinted(SpongOrtega):
-    """Eq. 60 as printed, Delta theta_hat' = -Gamma^-1 Phi0^T B^T P x (a negative control, tests only)."""
-
-    def law(self, t, s, theta_hat):
-        L = super().law(t, s, theta_hat)
-        return L._replace(rho=-L.rho)
+SpongOrtegaFlipped = sign_flipped(SpongOrtega, "spong_ortega_printed_sign")   # eq. 60 as printed
 
 
 def V_independent(res, G):
@@ -80,27 +72,16 @@ def test_sampling_divergence_with_the_tutorial_gain(tutorial_gain_loop):
     unstable (spectral radius of D^-1 D(q; theta_hat - theta0) >= 1, at about 0.65 s), a smaller
     step does not delay it; an independent sampled loop diverges at the same step."""
     sol = tutorial_gain_loop
-    ref = trajectory("ex92")
-    t = np.linspace(0.5, 1.0, 51)
-    e = np.abs(sol.sol(t)[:2].T - np.array([ref(x)[0] for x in t]))
-    assert e.max() < 0.05, e.max()
+    assert tracking_error(sol, 0.5, 1.0) < 0.05
     t_unstable = first_unstable_time(sol, THETA0, 1.0)
     assert t_unstable is not None and 0.5 < t_unstable < 0.8, t_unstable
-    times = [diverged_at(run("spong_ortega", 1.0, h, **TUTORIAL)) for h in (1e-3, 5e-4, 2.5e-4)]
+    times = divergence_times("spong_ortega", spong_ortega(THETA0, G=GAIN_92), THETA0, (1e-3, 5e-4, 2.5e-4), TUTORIAL)
     assert all(t_unstable < td < t_unstable + 0.2 for td in times), (t_unstable, times)
     assert times[2] <= times[1] <= times[0], times
-    _, _, _, t_ind = sampled(spong_ortega(THETA0, G=GAIN_92), THETA0, 1.0, 1e-3)
-    assert t_ind is not None and abs(t_ind - times[0]) <= 5e-3, (t_ind, times[0])
 
 
 def test_cosimulation_converges_to_the_monolithic_loop():
     """q(t) co-simulated at the scenario's settings against the continuous loop (true q'', the
     estimate integrated with the arm): O(h), halving with the step."""
     sol = continuous(spong_ortega(THETA0, G=G_SHIPPED), THETA0, 1.0)
-    errs = []
-    for h in (1e-3, 5e-4, 2.5e-4):
-        res = run("spong_ortega", 1.0, h, **FAST)
-        assert res.status == "completed", res.message
-        errs.append(np.abs(res["robot.q"] - sol.sol(res.time)[:2].T).max())
-    assert errs[0] < 5e-3, errs
-    assert_first_order(errs)
+    assert_converges_to_monolithic("spong_ortega", sol, (1e-3, 5e-4, 2.5e-4), 5e-3)
