@@ -79,7 +79,7 @@ class Craig(OuterLoopAdaptive):
 
     def theta_hat_initial(self):
         th = self.vector("theta_hat0", self.params.theta_hat0, self.model.theta)
-        g = self.constraint(th)[0]
+        g = self.margin(th)[0]
         if g > 0:
             raise ValueError(f"theta_hat0 = {np.array2string(th, precision=4)} lies outside the projection set "
                              f"a2 (a1 - a2) >= a3^2 + a4^2 + epsilon (epsilon = {self.params.epsilon:g}; "
@@ -87,6 +87,10 @@ class Craig(OuterLoopAdaptive):
         return th
 
     def constraint(self, th):
+        return self.margin(th)
+
+    def margin(self, th):
+        """g(theta_hat) of the projection set {g <= 0} and its gradient."""
         b = 2.0 * th[1] - th[0]
         R = math.sqrt(b * b + 4.0 * (th[2] * th[2] + th[3] * th[3] + self.params.epsilon))
         return R - th[0], np.array([-b / R - 1.0, 2.0 * b / R, 4.0 * th[2] / R, 4.0 * th[3] / R])
