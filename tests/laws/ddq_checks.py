@@ -51,3 +51,14 @@ def divergence_times(law, loop, th0, steps, overrides, t_end=1.0, within=5e-3):
     _, _, _, t_ind = sampled(loop, th0, min(t_end, times[0] + 0.05), steps[0])
     assert t_ind is not None and abs(t_ind - times[0]) <= within, (t_ind, times[0])
     return times
+
+
+def assert_matches_sampled_loop(law, loop, th0, h, t_end=0.5, tol=1e-9):
+    """The co-simulation is the sampled loop of ddq_loops (torque held, ddq one step old, Euler
+    update, the arm by the same RK4 with 2 substeps): q and theta_hat agree to rounding."""
+    res = run(law, t_end, h, **FAST)
+    assert res.status == "completed", res.message
+    T, Q, TH, t_div = sampled(loop, th0, t_end, h)
+    assert t_div is None and len(T) == len(res.time)
+    assert np.abs(res["robot.q"] - Q).max() < tol
+    assert np.abs(res["controller.theta_hat"] - TH).max() < tol

@@ -135,12 +135,14 @@ def _rk4(q, dq, tau, t0, h, n):
 
 def sampled(loop, th0, t_end, h, traj="ex92", limit=1e6, substeps=2):
     """The loop as the master runs it: at t_k the controller reads q_k, q'_k and the arm's
-    q''_k = forward(q_k, q'_k, tau_{k-1}) (tau_{-1} = 0), holds tau_k over [t_k, t_k + h] and
-    steps theta_hat by forward Euler; the arm by RK4. Returns (t, q, th, t at which |tau| first
-    exceeds ``limit``, or None)."""
+    q''_k = forward(q_k, q'_k, tau_{k-1}), holds tau_k over [t_k, t_k + h] and steps theta_hat by
+    forward Euler; the arm by RK4. At t0 the master's initialization has already set the arm's
+    input to the law's first torque (computed with q'' = 0 read), so q''_0 answers that torque.
+    Returns (t, q, th, t at which |tau| first exceeds ``limit``, or None)."""
     tau_f, rate, _ = loop
     ref = trajectory(traj)
-    q, dq, th, tau = np.zeros(2), np.zeros(2), np.array(th0, dtype=float), np.zeros(2)
+    q, dq, th = np.zeros(2), np.zeros(2), np.array(th0, dtype=float)
+    tau = tau_f(ref, 0.0, q, dq, th, np.zeros(2))
     T, Q, TH = [0.0], [q], [th]
     for k in range(int(round(t_end / h))):
         t = k * h

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from controllers.amestegui import Amestegui
-from ddq_checks import FAST, assert_converges_to_monolithic, divergence_times, sign_flipped, tracking_error
+from ddq_checks import FAST, assert_converges_to_monolithic, assert_matches_sampled_loop, divergence_times, sign_flipped, tracking_error
 from ddq_loops import amestegui, continuous, diverged_at, first_unstable_time
 from family_runs import run
 from twolink_reference import A_TRUE, D_C, GAIN_92, THETA0, trajectory
@@ -39,7 +39,7 @@ def test_gamma_distance_never_increases_and_the_error_vanishes():
         assert dV.max() < 1e-5 * V[0], dV.max()
         assert V[-1] < 0.3 * V[0], (V[0], V[-1])
         # eq. 70 integrated: V(0) - V(T) = 2 int |eps|^2, eps = D0 (a - q'') (eq. 64) from the logs;
-        # the sampled eps differs by O(h) (its first samples answer the torque held before t = 0)
+        # the sampled eps (one-step-old q'') differs by O(h), mostly in its start-up transient
         q, dq, ddq = res["robot.q"], res["robot.dq"], res["robot.ddq"]
         ref = trajectory("ex92")
         eps2 = 0.0
@@ -87,3 +87,8 @@ def test_cosimulation_converges_to_the_monolithic_loop():
     estimate integrated with the arm): O(h), halving with the step."""
     sol = continuous(amestegui(THETA0, G=G_SHIPPED), THETA0, 1.0)
     assert_converges_to_monolithic("amestegui", sol, (5e-4, 2.5e-4, 1.25e-4), 5e-3)
+
+
+def test_cosimulation_is_the_sampled_loop():
+    """Independently of the blocks: the same sampled loop written from the equations."""
+    assert_matches_sampled_loop("amestegui", amestegui(THETA0, G=G_SHIPPED), THETA0, 5e-4)

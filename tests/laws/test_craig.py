@@ -19,7 +19,7 @@ import pytest
 from controllers.craig import Craig
 from cosim.cli import main
 from cosim.registry import register
-from ddq_checks import FAST, assert_converges_to_monolithic, sign_flipped, tracking_error
+from ddq_checks import FAST, assert_converges_to_monolithic, assert_matches_sampled_loop, sign_flipped, tracking_error
 from ddq_loops import continuous, craig, diverged_at, sampled
 from family_runs import SCENARIOS, run
 from twolink_reference import A_TRUE, D_C, GAIN_92, THETA0
@@ -130,3 +130,8 @@ def test_initial_estimate_outside_the_projection_set_is_one_line(tmp_path, capsy
     assert len(lines) == 1 and "Traceback" not in err, err
     assert str(p) in lines[0] and "controller.params.theta_hat0" in lines[0], lines[0]
     assert "outside the projection set" in lines[0]
+
+
+def test_cosimulation_is_the_sampled_loop():
+    """Independently of the blocks: the same sampled loop written from the equations."""
+    assert_matches_sampled_loop("craig", craig(epsilon=EPS), THETA0, 1e-3)

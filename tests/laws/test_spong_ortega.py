@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from controllers.spong_ortega import SpongOrtega
-from ddq_checks import FAST, assert_converges_to_monolithic, divergence_times, sign_flipped, tracking_error
+from ddq_checks import FAST, assert_converges_to_monolithic, assert_matches_sampled_loop, divergence_times, sign_flipped, tracking_error
 from ddq_loops import continuous, diverged_at, first_unstable_time, spong_ortega
 from family_runs import run
 from twolink_reference import A_TRUE, GAIN_92, THETA0
@@ -85,3 +85,8 @@ def test_cosimulation_converges_to_the_monolithic_loop():
     estimate integrated with the arm): O(h), halving with the step."""
     sol = continuous(spong_ortega(THETA0, G=G_SHIPPED), THETA0, 1.0)
     assert_converges_to_monolithic("spong_ortega", sol, (1e-3, 5e-4, 2.5e-4), 5e-3)
+
+
+def test_cosimulation_is_the_sampled_loop():
+    """Independently of the blocks: the same sampled loop written from the equations."""
+    assert_matches_sampled_loop("spong_ortega", spong_ortega(THETA0, G=G_SHIPPED), THETA0, 1e-3)
