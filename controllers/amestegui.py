@@ -27,15 +27,16 @@ Why sampling hurts. The arm's ddq is one step old (the acceleration at t_k with 
 so the sampled loop resolves the implicit equation by one fixed-point iteration per step:
 q''_{k+1} = M q''_k + ..., M = D^-1 D(q; Delta theta_hat) = D^-1 D(q; theta_hat - theta0), the
 same M as spong_ortega's. It converges iff D(q; theta + theta_hat - theta0) > 0 and
-D(q; theta - theta_hat + theta0) > 0, whatever the step. Second, eps_k pairs a_k with the response
-to tau_{k-1}, so the update is a gradient step on one-step-old data, theta_tilde_{k+1} ~
-theta_tilde_k - h Gamma^-1 Y^T Y theta_tilde_{k-1}, stable only while h Gamma^-1 Y^T Y is well below
-1 (Y holds q'', tens of rad/s2 here). Measured on Example 9.2's trajectory with the tutorial's
-Gamma_inv = diag(0.03, 0.05, 0.1, 0.3): the continuous loop (true q'') tracks, but the spectral
-radius of M along it passes 1 at 0.016 s, and the co-simulation diverges at 0.067 s at 1 kHz,
-0.059 s at 2 kHz, 0.055 s at 4 kHz. Adapting a3, a4 slowly, Gamma_inv = diag(0.1, 0.05, 0.01, 0.01),
-keeps M stable; at 1 kHz the delayed gradient still makes |theta_hat - theta|_Gamma jump (by 0.7
-in one step of a 5 s run), at 2 kHz it does not. The scenario ships these settings.
+D(q; theta - theta_hat + theta0) > 0, whatever the step. Moreover eps_k pairs a_k with the
+response to tau_{k-1}, so the update is roughly a gradient step on one-step-old data,
+theta_tilde_{k+1} ~ theta_tilde_k - h Gamma^-1 Y^T Y theta_tilde_{k-1}, which wants
+h Gamma^-1 Y^T Y well below 1 (Y holds q'', tens of rad/s2 here). Measured on Example 9.2's
+trajectory with the tutorial's Gamma_inv = diag(0.03, 0.05, 0.1, 0.3): the continuous loop (true
+q'') tracks, but the spectral radius of M along it passes 1 at 0.016 s, and the co-simulation
+diverges at 0.067 s at 1 kHz, 0.059 s at 2 kHz, 0.055 s at 4 kHz. Adapting a3, a4 slowly,
+Gamma_inv = diag(0.1, 0.05, 0.01, 0.01), keeps M stable; at 1 kHz V = |theta_hat - theta|_Gamma^2
+still jumps (by 0.7 in one step of a 5 s run), at 2 kHz it falls monotonically up to O(h^2) per
+step. The scenario ships these settings.
 """
 
 from __future__ import annotations
