@@ -23,9 +23,10 @@ a2 (a1 - a2) >= a3^2 + a4^2 + epsilon with a1 >= 0, on which
 lambda_min(D) >= epsilon / (a1 + a2 + 2 sqrt(a3^2 + a4^2)); the estimate stays in {g <= delta}
 (a boundary layer; still D > 0 for a1 < 5), and V' <= -x^T Q x keeps its sign. theta_hat0 must
 lie in the set (0 does not: D_hat would be singular). For other models no such set is built here
-(a box checked on a q grid would be conservative and costly), so the law refuses them. If D_hat
-nevertheless loses positive definiteness (a sampled update overshooting the layer), the run stops
-as a divergence, naming the time and the estimate.
+(a box checked on a q grid would be conservative and costly): there the update runs unprojected
+(epsilon, delta unused) and only the check that follows guards D_hat. If D_hat loses positive
+definiteness (no projection, or a sampled update overshooting the layer), the run stops as a
+divergence, naming the time and the estimate.
 
 Measured: q, q' and q'' (the update only; the arm's ddq is one step old, the acceleration at
 t_k with tau_{k-1} held: an O(h) error in Phi).
@@ -68,9 +69,7 @@ class Craig(OuterLoopAdaptive):
 
     def setup(self):
         P = self.params
-        if P.model != "slotine_li_2link":
-            raise ValueError(f"model must be slotine_li_2link: craig keeps D(q; theta_hat) positive "
-                             f"definite by a projection built for that arm only, got {P.model!r}")
+        self._set = P.model == "slotine_li_2link"     # the projection set is built for that arm
         for k in ("epsilon", "delta"):
             if not getattr(P, k) > 0:
                 raise ValueError(f"{k} must be > 0 (the projection's margin and layer), got {getattr(P, k):g}")
@@ -79,7 +78,7 @@ class Craig(OuterLoopAdaptive):
 
     def theta_hat_initial(self):
         th = self.vector("theta_hat0", self.params.theta_hat0, self.model.theta)
-        g = self.margin(th)[0]
+        g = self.margin(th)[0] if self._set else 0.0
         if g > 0:
             raise ValueError(f"theta_hat0 = {np.array2string(th, precision=4)} lies outside the projection set "
                              f"a2 (a1 - a2) >= a3^2 + a4^2 + epsilon (epsilon = {self.params.epsilon:g}; "
@@ -87,7 +86,7 @@ class Craig(OuterLoopAdaptive):
         return th
 
     def constraint(self, th):
-        return self.margin(th)
+        return self.margin(th) if self._set else None
 
     def margin(self, th):
         """g(theta_hat) of the projection set {g <= 0} and its gradient."""
@@ -98,10 +97,12 @@ class Craig(OuterLoopAdaptive):
     def law(self, t, s, theta_hat):
         a = self.outer(s)                                                   # (38, 40)
         Dh = self.model.inertia(s.q, theta_hat)
-        if not (Dh[0, 0] > 0 and Dh[0, 0] * Dh[1, 1] - Dh[0, 1] * Dh[1, 0] > 0):
+        try:
+            np.linalg.cholesky(Dh)
+        except np.linalg.LinAlgError:
             raise DivergedError(f"diverged at t = {t:.6g} s: D(q; theta_hat) is not positive definite "
-                                f"(theta_hat = {np.array2string(theta_hat, precision=4)}, q2 = {s.q[1]:.4g} rad)",
-                                time=t, block=self.name)
+                                f"(theta_hat = {np.array2string(theta_hat, precision=4)}, q = {np.array2string(s.q, precision=4)} rad)",
+                                time=t, block=self.name) from None
         sP = s.de + self.lambda_P.dot(s.e)                                  # B^T P x
         Y = self.model.regressor(s.q, s.dq, s.dq, s.ddq)                    # Y(q, q', q'')
         x = np.concatenate((s.e, s.de))
