@@ -25,3 +25,20 @@ class OuterLoopAdaptive(AdaptiveController):
     def outer(self, s: Signals) -> np.ndarray:
         """a = q_d'' - K_v e' - K_p e (eqs. 38, 40)."""
         return s.ddq_d - self.K_v.dot(s.de) - self.K_p.dot(s.e)
+
+
+def solve_pd(D: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """D^-1 b for a symmetric D, or None when D is not positive definite. Two joints by Cramer's
+    rule (a numpy solve costs some 20 us a step); more by Cholesky."""
+    if D.shape[0] == 2:
+        d11, d12, d22 = D[0, 0], D[0, 1], D[1, 1]
+        det = d11 * d22 - d12 * d12
+        if not (d11 > 0.0 and det > 0.0):
+            return None
+        b1, b2 = b[0], b[1]
+        return np.array([(d22 * b1 - d12 * b2) / det, (d11 * b2 - d12 * b1) / det])
+    try:
+        L = np.linalg.cholesky(D)
+    except np.linalg.LinAlgError:
+        return None
+    return np.linalg.solve(L.T, np.linalg.solve(L, b))

@@ -54,7 +54,7 @@ from cosim.errors import DivergedError
 from cosim.params import Gain
 from cosim.registry import register
 
-from ._outer_loop import OuterLoopAdaptive
+from ._outer_loop import OuterLoopAdaptive, solve_pd
 from .base import Law, lyapunov_P
 
 
@@ -97,15 +97,14 @@ class Craig(OuterLoopAdaptive):
     def law(self, t, s, theta_hat):
         a = self.outer(s)                                                   # (38, 40)
         Dh = self.model.inertia(s.q, theta_hat)
-        try:
-            np.linalg.cholesky(Dh)
-        except np.linalg.LinAlgError:
+        sP = s.de + self.lambda_P.dot(s.e)                                  # B^T P x
+        DinvsP = solve_pd(Dh, sP)
+        if DinvsP is None:
             raise DivergedError(f"diverged at t = {t:.6g} s: D(q; theta_hat) is not positive definite "
                                 f"(theta_hat = {np.array2string(theta_hat, precision=4)}, q = {np.array2string(s.q, precision=4)} rad)",
-                                time=t, block=self.name) from None
-        sP = s.de + self.lambda_P.dot(s.e)                                  # B^T P x
+                                time=t, block=self.name)
         Y = self.model.regressor(s.q, s.dq, s.dq, s.ddq)                    # Y(q, q', q'')
         x = np.concatenate((s.e, s.de))
         return Law(tau=self.model.regressor(s.q, s.dq, s.dq, a).dot(theta_hat),   # (42, 43)
-                   rho=-np.linalg.solve(Dh, sP).dot(Y),                     # (49)
+                   rho=-DinvsP.dot(Y),                                      # (49)
                    err=sP, V=float(x.dot(self.P.dot(x))))                   # (52)

@@ -42,10 +42,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from cosim.errors import DivergedError
 from cosim.params import Gain, Vector
 from cosim.registry import register
 
-from ._outer_loop import OuterLoopAdaptive
+from ._outer_loop import OuterLoopAdaptive, solve_pd
 from .base import Law, lyapunov_P
 
 
@@ -70,7 +71,12 @@ class SpongOrtega(OuterLoopAdaptive):
         dth = self.theta0 - theta_hat                                       # Delta theta_hat
         tau = self.model.regressor(s.q, s.dq, s.dq, a).dot(self.theta0) - Y.dot(dth)   # (56, 59)
         sP = s.de + self.lambda_P.dot(s.e)                                  # B^T P x
+        D0inv_sP = solve_pd(self.model.inertia(s.q, self.theta0), sP)
+        if D0inv_sP is None:
+            raise DivergedError(f"diverged at t = {t:.6g} s: the nominal D(q; theta0) is not positive definite "
+                                f"at q = {np.array2string(s.q, precision=4)} rad (choose another theta0)",
+                                time=t, block=self.name)
         x = np.concatenate((s.e, s.de))
         return Law(tau=tau,
-                   rho=-np.linalg.solve(self.model.inertia(s.q, self.theta0), sP).dot(Y),   # (60)
+                   rho=-D0inv_sP.dot(Y),                                    # (60)
                    err=sP, V=float(x.dot(self.P.dot(x))))                   # (61)

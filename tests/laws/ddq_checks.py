@@ -1,5 +1,5 @@
-"""Checks shared by the tests of the laws that measure ddq (craig, spong_ortega, amestegui): each
-compares a co-simulated scenario with the loops of ddq_loops.py."""
+"""Checks shared by the tests of the laws that measure ddq (tutorial eqs. 42-71: craig, spong_ortega,
+amestegui): each compares a co-simulated scenario with the loops of ddq_loops.py."""
 
 from __future__ import annotations
 
