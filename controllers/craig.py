@@ -36,9 +36,10 @@ Why sampling hurts. The projection acts on the rate at t_k only, and not at all 
 epsilon / (a1 + a2 + 2 sqrt(a3^2 + a4^2)), about 0.02 at epsilon = 0.1): one forward-Euler step
 can then carry the estimate across the whole layer. Measured on Example 9.2's trajectory at
 1 kHz with the tutorial's gains (Gamma_inv = diag(0.03, 0.05, 0.1, 0.3), epsilon = 0.1): the
-estimate reaches the layer at 0.56 s, and at 0.79 s one step takes it from g = 0.0004 to
-g = 0.07 > delta, lambda_min(D_hat) from 0.05 to 0.007, and D_hat is indefinite the step after;
-at 2 kHz the same happens at 1.27 s. A smaller step (4 kHz) or a larger margin (epsilon = 0.5:
+estimate reaches the set's boundary at 0.54 s, then oscillates across it with a growing amplitude
+(near 0.77 s g swings between -0.06 and +0.08 within 10 ms, by up to 0.037 in one step, more than
+the layer delta = 0.01), lambda_min(D_hat) falls to 0.007, and D_hat is indefinite at 0.79 s; at
+2 kHz the same happens at 1.27 s. A smaller step (4 kHz) or a larger margin (epsilon = 0.5:
 lambda_min(D_hat) stays above 0.08) restores what Theorem 1 says; without the projection D_hat
 becomes indefinite whatever the step. If D_hat loses positive definiteness the run stops as a
 divergence, naming the time and the estimate. The scenario says which settings it ships.
