@@ -44,15 +44,15 @@ from __future__ import annotations
 from cosim.params import Vector
 from cosim.registry import register
 
-from ._outer_loop import OuterLoopAdaptive
+from ._pd_adaptive import PDAdaptive
 from .base import Law
 
 
 @register("amestegui")
-class Amestegui(OuterLoopAdaptive):
+class Amestegui(PDAdaptive):
     """Amestegui et al., eqs. 62-71 (Theorem 2). Measures q, dq, ddq."""
 
-    class Params(OuterLoopAdaptive.Params):
+    class Params(PDAdaptive.Params):
         theta0: Vector | None = None    # the fixed nominal model (default: the model's parameters)
 
     def setup(self):

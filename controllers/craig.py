@@ -55,15 +55,15 @@ from cosim.errors import DivergedError
 from cosim.params import Gain
 from cosim.registry import register
 
-from ._outer_loop import OuterLoopAdaptive, solve_pd
+from ._pd_adaptive import PDAdaptive, solve_pd
 from .base import Law, lyapunov_P
 
 
 @register("craig")
-class Craig(OuterLoopAdaptive):
+class Craig(PDAdaptive):
     """Craig-Hsu-Sastry, eqs. 42-49, with projection keeping D_hat > 0. Measures q, dq, ddq."""
 
-    class Params(OuterLoopAdaptive.Params):
+    class Params(PDAdaptive.Params):
         lambda_P: Gain = 5.0
         epsilon: float = 0.1    # margin of the projection set
         delta: float = 0.01     # its boundary layer

@@ -46,15 +46,15 @@ from cosim.errors import DivergedError
 from cosim.params import Gain, Vector
 from cosim.registry import register
 
-from ._outer_loop import OuterLoopAdaptive, solve_pd
+from ._pd_adaptive import PDAdaptive, solve_pd
 from .base import Law, lyapunov_P
 
 
 @register("spong_ortega")
-class SpongOrtega(OuterLoopAdaptive):
+class SpongOrtega(PDAdaptive):
     """Spong-Ortega, eqs. 56-61 (eq. 60's sign corrected). Measures q, dq, ddq."""
 
-    class Params(OuterLoopAdaptive.Params):
+    class Params(PDAdaptive.Params):
         lambda_P: Gain = 5.0
         theta0: Vector | None = None    # the fixed nominal model (default: the model's parameters)
 

@@ -11,7 +11,7 @@ from cosim.params import Gain
 from .base import AdaptiveController, Signals
 
 
-class OuterLoopAdaptive(AdaptiveController):
+class PDAdaptive(AdaptiveController):
     """Base of craig, spong_ortega and amestegui. Measures q, dq, ddq."""
 
     measures = ("q", "dq", "ddq")
