@@ -49,10 +49,11 @@ from .errors import FMUCrashError, FMUError, RunInterrupted
 from .fmu import FMUBlock
 
 _OK, _ERR = b"K", b"E"
-# Commands: start, io, advance (+ refresh), io + advance (+ refresh), quit.
-_START, _IO, _ADV, _IO_ADV, _QUIT = b"S", b"I", b"A", b"B", b"Q"
+# Commands: start, finish start-up (inputs at t0, leave initialization mode), io,
+# advance (+ refresh), io + advance (+ refresh), quit.
+_START, _FINISH, _IO, _ADV, _IO_ADV, _QUIT = b"S", b"F", b"I", b"A", b"B", b"Q"
 # What the child is doing, written to the shared memory before each FMI call (slot 2).
-_PHASES = {1: "set", 2: "step", 3: "get", 4: "io"}
+_PHASES = {1: "set", 2: "step", 3: "get", 4: "io", 5: "init"}
 STARTUP_S = 60.0
 _HEADER = 3  # t, H, phase
 
@@ -78,7 +79,8 @@ class IsolatedFMU(FMUBlock):
         v2 = self.fmi_version == 2
         self._fn = {"set": "fmi2SetReal" if v2 else "fmi3SetFloat64",
                     "get": "fmi2GetReal" if v2 else "fmi3GetFloat64",
-                    "step": "fmi2DoStep" if v2 else "fmi3DoStep"}
+                    "step": "fmi2DoStep" if v2 else "fmi3DoStep",
+                    "init": "fmi2ExitInitializationMode" if v2 else "fmi3ExitInitializationMode"}
         self._fn["io"] = self._fn["set"] if self.inputs else self._fn["get"]
 
     def rollback_refusal(self) -> str | None:
@@ -118,6 +120,15 @@ class IsolatedFMU(FMUBlock):
         self._call(_START + len(msg).to_bytes(8, "little") + msg, t0, "start")
         self._limit[0] = self.timeout_s
         self._bind(t0)
+
+    def finish_start(self, t0: float) -> None:
+        """The connected inputs at t0 go to the child, which sets them in initialization mode and
+        leaves it (as :meth:`FMUBlock.finish_start` in process); then the outputs at t0."""
+        for (k, n), s in zip(self._in_offsets, self._in_slots):
+            self._in[k:k + n] = self._vals[s]
+        self._shm[0] = t0
+        self._call(_FINISH, t0, "init")
+        self._finish_refresh()
 
     def _call(self, cmd: bytes, t: float, what: str) -> None:
         seq = self._seq
@@ -184,9 +195,20 @@ class IsolatedFMU(FMUBlock):
             for s, view in state:
                 vals[s] = view.copy()  # a copy: held values must not change under readers
 
+        def finish_refresh():
+            refresh(t0)
+            for s, view in ft:
+                vals[s] = view.copy()
+
         io.fmi_call = (self.name, fn["io"])
         advance.fmi_call = (self.name, fn["step"])
         self.io, self.advance, self.refresh = io, advance, refresh  # type: ignore[method-assign]
+        self._finish_refresh = finish_refresh
+        offsets, k = [], 0
+        for p in self.inputs:
+            offsets.append((k, p.size))
+            k += p.size
+        self._in_offsets = offsets
         refresh(t0)
 
     def _watch(self) -> None:
@@ -237,6 +259,8 @@ class IsolatedFMU(FMUBlock):
     def _what(self, what: str) -> str:
         if what == "start":
             return "start-up (unpack, load, instantiate, initialize)"
+        if what == "init":
+            return self._fn["init"]
         phase = _PHASES.get(int(self._shm[2]), what)
         return self._fn.get(phase, phase)
 
@@ -341,8 +365,7 @@ def _child(cmd_fd: int, rep_fd: int, mem_fd: int) -> int:
             n_i = len(ins)
             out_slots = list(range(n_i, len(vals)))
             block.bind(vals, list(range(n_i)), out_slots)
-            block.start(t0)
-            block.finish_start(t0)  # inputs in initialization mode: their start values here
+            block.start(t0)  # in initialization mode until _FINISH brings the inputs at t0
         except BaseException as exc:  # noqa: BLE001 - sent to the master
             reply_error(exc)
             return 1
@@ -367,6 +390,10 @@ def _child(cmd_fd: int, rep_fd: int, mem_fd: int) -> int:
                     advance(t, H)
                     shm[2] = 3
                     refresh(t + H)
+                    publish()
+                elif cmd == _FINISH:
+                    shm[2] = 5
+                    block.finish_start(shm[0])  # the connected inputs at t0, then exit init mode
                     publish()
                 elif cmd == _IO:
                     shm[2] = 4

@@ -181,6 +181,19 @@ def test_isolated_runs_give_the_same_numbers_as_in_process():
     np.testing.assert_array_equal(iso.data, ref.data)
 
 
+def test_isolated_fmu_takes_the_connected_inputs_at_t0(fmu_cache):
+    """The child leaves initialization mode only when the master sends the inputs at t0: ddq of
+    the Puma arm at t0 is D^-1 (tau - C dq - g) with the controller's torque at t0, not with the
+    start value 0 of tau (22 rad/s^2 off on joint 3 when the child left it without them)."""
+    from cosim import robots
+    path = ROOT / "scenarios" / "computed_torque_puma560.toml"
+    res = cosim.run(path, t_end=0.002, log=False, isolate=True)
+    q, dq, ddq, tau = (res[n][0] for n in ("robot.q", "robot.dq", "robot.ddq", "controller.tau"))
+    arm = robots.load("puma560")
+    np.testing.assert_allclose(arm.inverse_dynamics(q, dq, ddq), tau, rtol=1e-9, atol=1e-9)
+    assert np.abs(arm.forward_dynamics(q, dq, np.zeros_like(tau)) - ddq).max() > 10.0
+
+
 def test_isolated_feedthrough_output_follows_its_input(tmp_path, fault_fmus):
     """a = -omega^2 x + u is direct feedthrough: the second round trip per step (io) carries it."""
     for v in (2, 3):
