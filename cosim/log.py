@@ -191,6 +191,32 @@ def check_connect(url: str, timeout: float = 3.0) -> None:
                         f"({exc.strerror or exc}); start one with 'rerun' or use --spawn") from None
 
 
+def check_spawn() -> None:
+    """Refuse ``--spawn`` where no viewer can open, before anything is written: on Linux without
+    a display the viewer binds its port and exits at once, and every send then times out."""
+    import os
+    import shutil
+
+    if (sys.platform.startswith("linux")
+            and not any(os.environ.get(v) for v in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"))):
+        raise UserError("--spawn: no display here (DISPLAY and WAYLAND_DISPLAY are unset), so the "
+                        "Rerun viewer cannot open a window; open the .rrd with 'rerun FILE' where "
+                        "there is one, or stream to a viewer elsewhere with --connect URL")
+    if shutil.which("rerun") is None:
+        raise UserError("--spawn: the Rerun viewer 'rerun' is not on PATH (it comes with the "
+                        "rerun-sdk package); install it or use --connect URL")
+
+
+def _listening(port: int, timeout: float) -> bool:
+    import socket
+
+    try:
+        socket.create_connection(("127.0.0.1", port), timeout=timeout).close()
+        return True
+    except OSError:
+        return False
+
+
 def _escape(part: str) -> str:
     """One entity-path part: Rerun's escaping (a backslash before any special character)."""
     return re.sub(r"([^\w\-.])", r"\\\1", part)
@@ -454,6 +480,9 @@ class RunLog:
             port = self.viewer_port
             # the recording must be passed: without a global recording rerun ignores the call
             rr.spawn(port=port, connect=False, recording=rec)
+            if not _listening(port, 2.0):  # rerun only warns, then every flush times out
+                raise UserError(f"--spawn: the Rerun viewer did not start (nothing listens on port "
+                                f"{port}); run 'rerun' by hand to see why, or use --connect URL")
             connect = connect or f"rerun+http://127.0.0.1:{port}/proxy"
         if connect:
             sinks.append(rr.GrpcSink(connect))

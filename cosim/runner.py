@@ -265,6 +265,9 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
     if connect:
         from .log import check_connect
         check_connect(connect)
+    if spawn:
+        from .log import check_spawn
+        check_spawn()
     guard.scratch_dir()  # made now, so that the folders of killed runs are removed at this start
     with guard.signals():
         return _run(scn, out=out, rrd=rrd, do_log=do_log, spawn=spawn, connect=connect, keep=keep,

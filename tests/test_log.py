@@ -329,6 +329,55 @@ def test_connect_streams_to_a_viewer_and_still_writes_the_file(tmp_path: Path) -
     server.disconnect()
 
 
+def test_spawn_streams_the_recording_to_the_viewer(tmp_path: Path, monkeypatch, recwarn) -> None:
+    """spawn=True gives rerun the recording (without it rerun ignores the call, then every flush
+    times out): here the 'viewer' is a gRPC server on the viewer's port, which rerun's spawn
+    finds listening and connects to instead of starting a window; every send is delivered."""
+    import socket
+    import time
+
+    monkeypatch.setenv("DISPLAY", ":0")  # the check for a display; no window is opened here
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = rr.RecordingStream("test_viewer_stand_in")
+    server.serve_grpc(grpc_port=port)
+    t0 = time.monotonic()
+    with RunLog([Signal("a.x", 1)], path=tmp_path / "s.rrd", spawn=True, viewer_port=port,
+                chunk_rows=16) as log:
+        for k in range(100):
+            log.append(k * 0.01, [np.array([float(k)])])
+    assert time.monotonic() - t0 < 10.0
+    assert not [w for w in recwarn if "flush timed out" in str(w.message)]
+    assert read_scalars(tmp_path / "s.rrd", "/a/x/1")[1].tolist() == [float(k) for k in range(100)]
+    server.disconnect()
+
+
+@pytest.mark.parametrize("env", [{}, {"PATH": "/usr/bin:/bin"}], ids=["no-display", "no-viewer"])
+def test_spawn_where_no_viewer_can_open_is_refused_before_anything_runs(tmp_path, monkeypatch, capsys, env):
+    """--spawn without a display (the viewer binds its port and exits) or without 'rerun' on PATH
+    (the system folders only, where cc is): exit 2 at once, no file written, instead of a run
+    followed by half a minute of flush time-outs."""
+    import time
+
+    from cosim.cli import main
+
+    for v in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
+        monkeypatch.delenv(v, raising=False)
+    if env:
+        monkeypatch.setenv("DISPLAY", ":0")
+        for k, val in env.items():
+            monkeypatch.setenv(k, val)
+    scen = Path(__file__).parent.parent / "scenarios" / "slotine_li_2link.toml"
+    t0 = time.monotonic()
+    assert main(["run", str(scen), "--spawn", "--out", str(tmp_path / "out"), "-q"]) == 2
+    assert time.monotonic() - t0 < 5.0
+    err = capsys.readouterr().err
+    assert err.startswith("error: --spawn: ") and "Traceback" not in err
+    assert ("no display" if not env else "not on PATH") in err
+    assert not (tmp_path / "out").exists()
+
+
 def test_a_bound_append_takes_the_fast_path_and_falls_back_on_floats(tmp_path: Path) -> None:
     path = tmp_path / "bound.rrd"
     with RunLog([Signal("a.x", 2), Signal("a.y", 1)], path=path, chunk_rows=3) as log:
