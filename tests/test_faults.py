@@ -134,6 +134,32 @@ def test_error_status_ends_the_run_naming_block_function_status_and_time(
 
 
 @VERSIONS
+def test_discard_is_retaken_with_substeps_and_matches_the_run_at_the_smaller_step(dirs, fault_fmus, capsys, v):
+    """Steps of 1 ms in [0.5, 0.6) s are discarded, steps of 0.5 ms accepted: the run completes,
+    each of the 100 steps retaken as 2 substeps (an event each), and every sample equals the run
+    at 0.5 ms (the same RK4 substeps); isolated, the FMU cannot roll back and the run stops."""
+    d = dirs("case")
+    s = scenario(d / "s.toml", fault_fmus[v], fault="discard")
+    s.write_text(s.read_text().replace("fault = 2", "fault = 2, max_step = 0.0005, duration = 0.0995"))
+    res = cosim.run(s, log=False)
+    assert res.status == "completed" and res.time[-1] == pytest.approx(1.0)
+    rejected = [e for e in res.events if e.kind == "step rejected"]
+    assert len(rejected) == 100 and all("2 substeps" in e.message and e.source == "plant" for e in rejected)
+    assert rejected[0].t == pytest.approx(0.5) and rejected[-1].t == pytest.approx(0.599)
+    fine = cosim.run(s, log=False, step=0.0005)
+    assert not [e for e in fine.events if e.kind == "step rejected"]
+    np.testing.assert_allclose(fine.time[::2], res.time, atol=1e-12)
+    np.testing.assert_allclose(res["plant.x"], fine["plant.x"][::2], rtol=0, atol=1e-12)
+
+    assert main(["run", str(s), "--out", str(d / "out"), "-q", "--isolate"]) == 1
+    err = capsys.readouterr().err
+    assert "block 'plant'" in err and "t = 0.5 s" in err and "child process" in err, err
+    assert "Traceback" not in err
+    verify(rrd(d))
+    assert last_sample(rrd(d)) >= 0.49
+
+
+@VERSIONS
 def test_nan_output_is_a_diverged_result_with_its_time(dirs, fault_fmus, capsys, v):
     d = dirs("case")
     s = scenario(d / "s.toml", fault_fmus[v], fault="nan")
