@@ -191,9 +191,13 @@ def cmd_check(a) -> int:
 
 
 def cmd_fmu_build(a) -> int:
-    from . import fmu_build
+    from . import fmu_build, limits
 
-    out = Path(a.out)
+    out = limits.folder(a.out, "--out")  # a folder, or a path where one can be made
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out {a.out}: cannot create the folder: {exc.strerror}") from None
     versions = (a.fmi,) if a.fmi else (2, 3)
     paths = fmu_build.build_all(out, fmi_versions=versions)
     for p in paths:

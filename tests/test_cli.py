@@ -107,6 +107,20 @@ def test_fmu_build_command(tmp_path, capsys):
         assert fmpy.validation.validate_fmu(str(f)) == []
 
 
+@pytest.mark.parametrize("out, needle", [
+    ("/proc/x", "pseudo file system"), ("/dev/null", "pseudo file system"),
+    ("@FILE@", "is a file, not a folder"), ("@FILE@/x", "is a file, not a folder"),
+])
+def test_fmu_build_refuses_an_out_that_is_not_a_folder(tmp_path, capsys, out, needle):
+    f = tmp_path / "a_file"
+    f.write_text("keep")
+    before = sorted(tmp_path.rglob("*"))
+    assert main(["fmu", "build", "--out", out.replace("@FILE@", str(f)), "--fmi", "2"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --out ") and needle in err and "Traceback" not in err
+    assert sorted(tmp_path.rglob("*")) == before and f.read_text() == "keep"
+
+
 def test_user_fmu_by_path_with_explicit_port_mapping(tmp_path):
     """An FMU from elsewhere is named by path; its variables can be grouped into ports by name."""
     from cosim import fmu_build
