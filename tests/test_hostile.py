@@ -150,6 +150,16 @@ def assets(tmp_path_factory) -> Path:
     (a / "big.toml").write_text(BASE + "#" * (limits.MAX_SCENARIO_BYTES + 10))
     (a / "latin1.toml").write_bytes(BASE.encode() + b"# caf\xe9\n")
     (a / "robot_zero.toml").symlink_to("/dev/zero")
+    # XML: an entity bomb (10^10 'lol') and an external entity (a file of the machine)
+    lol = "".join(f'<!ENTITY l{i} "' + (f"&l{i - 1};" if i else "lol") * 10 + '">' for i in range(10))
+    xxe = '<!ENTITY x SYSTEM "file:///etc/passwd">'
+    for name, dtd, ref in (("lol", lol, "&l9;"), ("xxe", xxe, "&x;")):
+        md = MD2.replace("<fmiModelDescription", f"<!DOCTYPE fmiModelDescription [{dtd}]>\n"
+                         "<fmiModelDescription", 1).replace('modelName="', f'modelName="{ref}', 1)
+        assert md != MD2 and ref in md
+        _zip(a / f"{name}.fmu", [("modelDescription.xml", md), (BIN, b"x")])
+        (a / f"{name}.urdf").write_text(f'<?xml version="1.0"?>\n<!DOCTYPE robot [{dtd}]>\n'
+                                        f'<robot name="{ref}"><link name="a"/></robot>\n')
     return a
 
 
@@ -282,6 +292,12 @@ CASES = [
          needles=("components.robot.fmu", "COSIM_FMU_CACHE /etc/hostname", "not a folder")),
     Case("robot-dev-zero", sub('block = "slotine_li_2link"', 'block = "serial_arm"\nrobot = "/dev/zero"'),
          needles=("components.robot.robot", "character device")),
+    Case("fmu-xml-entity-bomb", fmu("lol.fmu"), needles=("components.plant.fmu", "modelDescription.xml", "amplification")),
+    Case("fmu-xml-external-entity", fmu("xxe.fmu"), needles=("components.plant.fmu", "modelDescription.xml", "'x'")),
+    Case("robot-urdf-entity-bomb", sub('block = "slotine_li_2link"', 'block = "serial_arm"\nrobot = "@A@/lol.urdf"'),
+         needles=("components.robot.robot", "URDF", "amplification")),
+    Case("robot-urdf-external-entity", sub('block = "slotine_li_2link"', 'block = "serial_arm"\nrobot = "@A@/xxe.urdf"'),
+         needles=("components.robot.robot", "URDF", "external entity")),
     Case("robot-symlink-dev-zero", sub('block = "slotine_li_2link"', 'block = "serial_arm"\nrobot = "@A@/robot_zero.toml"'),
          needles=("components.robot.robot", "character device")),
     # ---- numbers: range and what they imply -----------------------------------------------
