@@ -497,6 +497,15 @@ class RunLog:
         self._log_static(metadata, scenario_text, scenario_file)
         rec.set_time(SIM_TIME, duration=0.0)
         rec.log("/events", rr.TextLog(f"run '{self.recording_name}' started", level="INFO"))
+        if connect:
+            # What listens there must be a Rerun viewer: a proxy or another server accepts the
+            # connection, then fails every send (and the run's last flush waits half a minute).
+            try:
+                rec.flush(timeout_sec=3.0)
+            except Exception as exc:  # noqa: BLE001 - rerun raises RuntimeError, or its own
+                rec.disconnect()
+                what = "--spawn: the spawned viewer" if spawn else f"--connect {connect}: what listens there"
+                raise UserError(f"{what} does not answer as a Rerun viewer ({exc})") from None
         return rec
 
     def _log_static(self, metadata: Mapping[str, Any] | None, scenario_text: str | None,

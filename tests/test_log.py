@@ -378,6 +378,51 @@ def test_spawn_where_no_viewer_can_open_is_refused_before_anything_runs(tmp_path
     assert not (tmp_path / "out").exists()
 
 
+def test_connect_to_a_server_that_is_not_a_viewer_is_refused(tmp_path, capsys) -> None:
+    """Something accepts the connection (a proxy, a web server) and fails every send: exit 2 with
+    the address named, the run's output folder removed again, instead of a completed run
+    followed by errors and half a minute of flush time-outs."""
+    import socket
+    import threading
+    import time
+
+    from cosim.cli import main
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(8)
+    port = srv.getsockname()[1]
+
+    def serve() -> None:
+        while True:
+            try:
+                c, _ = srv.accept()
+            except OSError:
+                return
+            with c:
+                c.settimeout(2)
+                try:
+                    c.recv(4096)
+                    c.sendall(b"HTTP/1.1 404 Not Found\r\nContent-Length: 0\r\nConnection: close\r\n\r\n")
+                except OSError:
+                    pass
+
+    threading.Thread(target=serve, daemon=True).start()
+    scen = Path(__file__).parent.parent / "scenarios" / "slotine_li_2link.toml"
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
+    t0 = time.monotonic()
+    try:
+        rc = main(["run", str(scen), "--connect", url, "--out", str(tmp_path / "out"), "-q",
+                   "--t-end", "0.5"])
+    finally:
+        srv.close()
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert f"error: --connect {url}: what listens there does not answer as a Rerun viewer" in err
+    assert "Traceback" not in err and time.monotonic() - t0 < 20.0
+    assert not (tmp_path / "out").exists()
+
+
 def test_a_bound_append_takes_the_fast_path_and_falls_back_on_floats(tmp_path: Path) -> None:
     path = tmp_path / "bound.rrd"
     with RunLog([Signal("a.x", 2), Signal("a.y", 1)], path=path, chunk_rows=3) as log:
