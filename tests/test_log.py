@@ -329,14 +329,13 @@ def test_connect_streams_to_a_viewer_and_still_writes_the_file(tmp_path: Path) -
     server.disconnect()
 
 
-def test_spawn_streams_the_recording_to_the_viewer(tmp_path: Path, monkeypatch, recwarn) -> None:
+def test_spawn_streams_the_recording_to_the_viewer(tmp_path: Path, recwarn) -> None:
     """spawn=True gives rerun the recording (without it rerun ignores the call, then every flush
     times out): here the 'viewer' is a gRPC server on the viewer's port, which rerun's spawn
-    finds listening and connects to instead of starting a window; every send is delivered."""
+    finds listening (so it starts no window); every send reaches it without a time-out."""
     import socket
     import time
 
-    monkeypatch.setenv("DISPLAY", ":0")  # the check for a display; no window is opened here
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
