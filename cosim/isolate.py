@@ -26,6 +26,12 @@ Exchange
     after SIGINT/SIGTERM, which ends the master's blocked read the same way. Errors raised in
     the child (an FMI status above Warning) come back as the same exception.
 
+Start-up and rollback
+    The child enters initialization mode at ``start`` and leaves it at ``finish_start``, when
+    the master sends the connected inputs at t0 (as in process). For a rejected step the child
+    saves and restores the FMU's state (``fmi2GetFMUstate`` / ``fmi2SetFMUstate``) on the
+    master's command; the state never crosses the process boundary.
+
 The child ignores SIGINT and SIGTERM (Ctrl-C reaches the whole process group; the master stops
 the run and closes the child), and dies with its parent (``PR_SET_PDEATHSIG``), so no FMU
 process outlives a master killed with kill -9.
@@ -50,10 +56,10 @@ from .fmu import FMUBlock
 
 _OK, _ERR = b"K", b"E"
 # Commands: start, finish start-up (inputs at t0, leave initialization mode), io,
-# advance (+ refresh), io + advance (+ refresh), quit.
-_START, _FINISH, _IO, _ADV, _IO_ADV, _QUIT = b"S", b"F", b"I", b"A", b"B", b"Q"
+# advance (+ refresh), io + advance (+ refresh), save and restore the FMU state, quit.
+_START, _FINISH, _IO, _ADV, _IO_ADV, _SAVE, _RESTORE, _QUIT = b"S", b"F", b"I", b"A", b"B", b"G", b"R", b"Q"
 # What the child is doing, written to the shared memory before each FMI call (slot 2).
-_PHASES = {1: "set", 2: "step", 3: "get", 4: "io", 5: "init"}
+_PHASES = {1: "set", 2: "step", 3: "get", 4: "io", 5: "init", 6: "save", 7: "restore"}
 STARTUP_S = 60.0
 _HEADER = 3  # t, H, phase
 
@@ -80,11 +86,19 @@ class IsolatedFMU(FMUBlock):
         self._fn = {"set": "fmi2SetReal" if v2 else "fmi3SetFloat64",
                     "get": "fmi2GetReal" if v2 else "fmi3GetFloat64",
                     "step": "fmi2DoStep" if v2 else "fmi3DoStep",
-                    "init": "fmi2ExitInitializationMode" if v2 else "fmi3ExitInitializationMode"}
+                    "init": "fmi2ExitInitializationMode" if v2 else "fmi3ExitInitializationMode",
+                    "save": "fmi2GetFMUstate" if v2 else "fmi3GetFMUState",
+                    "restore": "fmi2SetFMUstate" if v2 else "fmi3SetFMUState"}
         self._fn["io"] = self._fn["set"] if self.inputs else self._fn["get"]
 
-    def rollback_refusal(self) -> str | None:
-        return "it runs in a child process (isolate = true), whose FMU state the master cannot save"
+    # The FMU state stays in the child (one saved state, as in process); the master only says
+    # when to save and when to restore it, one round trip each (a checkpoint every 1000 steps).
+    def get_state(self):
+        self._call(_SAVE, float(self._shm[0]), "save")
+        return self._proc.pid
+
+    def set_state(self, state) -> None:
+        self._call(_RESTORE, float(self._shm[0]), "restore")
 
     def start(self, t0: float) -> None:
         n_in = sum(p.size for p in self.inputs)
@@ -259,8 +273,8 @@ class IsolatedFMU(FMUBlock):
     def _what(self, what: str) -> str:
         if what == "start":
             return "start-up (unpack, load, instantiate, initialize)"
-        if what == "init":
-            return self._fn["init"]
+        if what in ("init", "save", "restore"):
+            return self._fn[what]
         phase = _PHASES.get(int(self._shm[2]), what)
         return self._fn.get(phase, phase)
 
@@ -378,6 +392,7 @@ def _child(cmd_fd: int, rep_fd: int, mem_fd: int) -> int:
         publish()
         os.write(rep_fd, _OK)
         read, write = os.read, os.write
+        saved = None  # the FMU state of the last _SAVE
         while True:
             cmd = read(cmd_fd, 1)
             try:
@@ -395,6 +410,12 @@ def _child(cmd_fd: int, rep_fd: int, mem_fd: int) -> int:
                     shm[2] = 5
                     block.finish_start(shm[0])  # the connected inputs at t0, then exit init mode
                     publish()
+                elif cmd == _SAVE:
+                    shm[2] = 6
+                    saved = block.get_state()
+                elif cmd == _RESTORE:
+                    shm[2] = 7
+                    block.set_state(saved)
                 elif cmd == _IO:
                     shm[2] = 4
                     io(shm[0])

@@ -137,7 +137,8 @@ def test_error_status_ends_the_run_naming_block_function_status_and_time(
 def test_discard_is_retaken_with_substeps_and_matches_the_run_at_the_smaller_step(dirs, fault_fmus, capsys, v):
     """Steps of 1 ms in [0.5, 0.6) s are discarded, steps of 0.5 ms accepted: the run completes,
     each of the 100 steps retaken as 2 substeps (an event each), and every sample equals the run
-    at 0.5 ms (the same RK4 substeps); isolated, the FMU cannot roll back and the run stops."""
+    at 0.5 ms (the same RK4 substeps). Isolated, the child saves and restores the FMU's state on
+    the master's word: the same events and numbers, bit for bit."""
     d = dirs("case")
     s = scenario(d / "s.toml", fault_fmus[v], fault="discard")
     s.write_text(s.read_text().replace("fault = 2", "fault = 2, max_step = 0.0005, duration = 0.0995"))
@@ -151,12 +152,12 @@ def test_discard_is_retaken_with_substeps_and_matches_the_run_at_the_smaller_ste
     np.testing.assert_allclose(fine.time[::2], res.time, atol=1e-12)
     np.testing.assert_allclose(res["plant.x"], fine["plant.x"][::2], rtol=0, atol=1e-12)
 
-    assert main(["run", str(s), "--out", str(d / "out"), "-q", "--isolate"]) == 1
-    err = capsys.readouterr().err
-    assert "block 'plant'" in err and "t = 0.5 s" in err and "child process" in err, err
-    assert "Traceback" not in err
+    iso = cosim.run(s, log=False, isolate=True)
+    assert iso.status == "completed" and iso.events == res.events
+    np.testing.assert_array_equal(iso.data, res.data)
+    assert main(["run", str(s), "--out", str(d / "out"), "-q", "--isolate"]) == 0
+    assert "completed" in capsys.readouterr().out
     verify(rrd(d))
-    assert last_sample(rrd(d)) >= 0.49
 
 
 @VERSIONS

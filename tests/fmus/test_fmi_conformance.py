@@ -242,10 +242,11 @@ def test_default_experiment_fills_what_the_scenario_omits(tmp_path, capsys, fmu_
 
 # ---------------------------------------------------------------- step rejection
 
-def loop(path, h, params, t_end=0.4):
+def loop(path, h, params, t_end=0.4, cls=FMUBlock):
     """x' = u, u = -x through a Python gain, and a Python integrator of x listed first (so it has
-    advanced when the FMU refuses the step, and must be rolled back too)."""
-    blocks = [Integrator("i"), FMUBlock("s", path, params=params), Gain("g", Gain.Params(k=-1.0))]
+    advanced when the FMU refuses the step, and must be rolled back too); ``cls`` IsolatedFMU for
+    the FMU in a child process."""
+    blocks = [Integrator("i"), cls("s", path, params=params), Gain("g", Gain.Params(k=-1.0))]
     m = Master(blocks, [Connection.parse(c) for c in ("s.x -> g.u", "g.y -> s.u", "s.x -> i.u")], h)
     stats, t, s = record(m, t_end)
     return stats, t, s, m.events
@@ -286,12 +287,15 @@ def test_substeps_double_until_accepted_and_stop_at_the_limit(stepper):
 
 
 @VERSIONS
-def test_without_state_access_a_discard_stops_with_a_clear_message(tmp_path, stepper, fmi_version):
+@pytest.mark.parametrize("isolated", [False, True], ids=["in-process", "isolated"])
+def test_without_state_access_a_discard_stops_with_a_clear_message(tmp_path, stepper, fmi_version, isolated):
+    from cosim.isolate import IsolatedFMU
     word = "canGetAndSetFMUstate" if fmi_version == 2 else "canGetAndSetFMUState"
     fmu = doctor(stepper[fmi_version], tmp_path / "nostate.fmu",
                  lambda t: t.replace(f'{word}="true"', f'{word}="false"'))
     with pytest.raises(FMUError) as info:
-        loop(fmu, 0.002, {"mode": 1, "h_max": 0.0015, "t_lo": 0.1, "t_hi": 0.2})
+        loop(fmu, 0.002, {"mode": 1, "h_max": 0.0015, "t_lo": 0.1, "t_hi": 0.2},
+             cls=IsolatedFMU if isolated else FMUBlock)
     e = info.value
     assert (e.block, e.function, e.status) == ("s", f"fmi{fmi_version}DoStep", f"fmi{fmi_version}Discard")
     assert e.time == pytest.approx(0.1)
