@@ -1,7 +1,7 @@
 """The ``cosim`` command.
 
     cosim run SCENARIO [--out DIR] [--t-end T] [--step H] [--set PATH=VALUE ...]
-                       [--spawn | --connect URL] [--no-log] [--strict] [--quiet]
+                       [--spawn | --connect URL] [--no-log] [--strict] [--isolate] [--quiet]
     cosim check SCENARIO [--set PATH=VALUE ...]
     cosim fmu build [--out DIR] [--fmi 2|3]
     cosim blocks
