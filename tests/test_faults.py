@@ -76,14 +76,37 @@ def last_sample(path: Path) -> float:
     return float(t[-1])
 
 
+_CHILDREN: list[subprocess.Popen] = []
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGKILL when the test process dies (PR_SET_PDEATHSIG), so that
+    a run that hangs forever never outlives a test run that was killed or timed out."""
+    import ctypes
+    ctypes.CDLL(None).prctl(1, signal.SIGKILL)
+
+
 def spawn(args: list[str], tmp: Path, **kw) -> subprocess.Popen:
     """``cosim`` (or ``python args``) in a subprocess, with its temporary folder in tmp/tmp."""
     (tmp / "tmp").mkdir(exist_ok=True)
     env = dict(os.environ, CI="1", TMPDIR=str(tmp / "tmp"),
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     cmd = args if args[0] == "-c" else ["-m", "cosim.cli", *args]
-    return subprocess.Popen([sys.executable, *cmd], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, cwd=tmp, **kw)
+    p = subprocess.Popen([sys.executable, *cmd], env=env, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, cwd=tmp, preexec_fn=_die_with_parent, **kw)
+    _CHILDREN.append(p)
+    return p
+
+
+@pytest.fixture(autouse=True)
+def _no_child_left():
+    """A test that fails while its subprocesses run (an FMU that hangs) kills them."""
+    yield
+    while _CHILDREN:
+        p = _CHILDREN.pop()
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
 
 
 @pytest.fixture
