@@ -362,7 +362,11 @@ def test_signals_and_kill_on_a_long_logged_run(dirs, fault_fmus):
         if name == "KILL":
             m = progress_marks(d / "marks")
             return len(m) > 1 and m[-1, 1] - m[0, 1] > 3.0
-        return bool(list((d / "out").glob("*.rrd")))
+        files = list((d / "out").glob("*.rrd"))
+        try:  # past t = 0.5 s in the file (under load a run can be slow to get there)
+            return bool(files) and read_scalars(files[0], X)[0][-1] > 0.6
+        except (RuntimeError, ValueError, IndexError):  # the file is there, its first frames not yet
+            return False
 
     deadline = time.monotonic() + 60
     while not all(running(n) for n in runs) and time.monotonic() < deadline:
