@@ -1,7 +1,7 @@
 """The ``cosim`` command.
 
     cosim run SCENARIO [--out DIR] [--t-end T] [--step H] [--set PATH=VALUE ...]
-                       [--spawn | --connect URL] [--no-log] [--strict] [--quiet]
+                       [--spawn | --connect URL] [--no-log] [--strict] [--isolate] [--quiet]
     cosim check SCENARIO [--set PATH=VALUE ...]
     cosim fmu build [--out DIR] [--fmi 2|3]
     cosim blocks
@@ -190,9 +190,13 @@ def cmd_check(a) -> int:
 
 
 def cmd_fmu_build(a) -> int:
-    from . import fmu_build
+    from . import fmu_build, limits
 
-    out = Path(a.out)
+    out = limits.folder(a.out, "--out")  # a folder, or a path where one can be made
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out {a.out}: cannot create the folder: {exc.strerror}") from None
     versions = (a.fmi,) if a.fmi else (2, 3)
     paths = fmu_build.build_all(out, fmi_versions=versions)
     for p in paths:
@@ -220,7 +224,8 @@ def cmd_blocks(a) -> int:
 
 def parser() -> argparse.ArgumentParser:
     p = _Parser(prog="cosim", description="Adaptive motion control of rigid robots, by co-simulation.",
-                                epilog="Exit codes: 0 done, 2 invalid input, 1 failure while running.")
+                                epilog="Exit codes: 0 done, 2 invalid input, 1 failure while running, "
+                                       "130 / 143 stopped by SIGINT / SIGTERM.")
     sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
 
     r = sub.add_parser("run", help="run a scenario and log it to Rerun",

@@ -76,14 +76,37 @@ def last_sample(path: Path) -> float:
     return float(t[-1])
 
 
+_CHILDREN: list[subprocess.Popen] = []
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGKILL when the test process dies (PR_SET_PDEATHSIG), so that
+    a run that hangs forever never outlives a test run that was killed or timed out."""
+    import ctypes
+    ctypes.CDLL(None).prctl(1, signal.SIGKILL)
+
+
 def spawn(args: list[str], tmp: Path, **kw) -> subprocess.Popen:
     """``cosim`` (or ``python args``) in a subprocess, with its temporary folder in tmp/tmp."""
     (tmp / "tmp").mkdir(exist_ok=True)
     env = dict(os.environ, CI="1", TMPDIR=str(tmp / "tmp"),
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     cmd = args if args[0] == "-c" else ["-m", "cosim.cli", *args]
-    return subprocess.Popen([sys.executable, *cmd], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, cwd=tmp, **kw)
+    p = subprocess.Popen([sys.executable, *cmd], env=env, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, cwd=tmp, preexec_fn=_die_with_parent, **kw)
+    _CHILDREN.append(p)
+    return p
+
+
+@pytest.fixture(autouse=True)
+def _no_child_left():
+    """A test that fails while its subprocesses run (an FMU that hangs) kills them."""
+    yield
+    while _CHILDREN:
+        p = _CHILDREN.pop()
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
 
 
 @pytest.fixture
@@ -134,6 +157,33 @@ def test_error_status_ends_the_run_naming_block_function_status_and_time(
 
 
 @VERSIONS
+def test_discard_is_retaken_with_substeps_and_matches_the_run_at_the_smaller_step(dirs, fault_fmus, capsys, v):
+    """Steps of 1 ms in [0.5, 0.6) s are discarded, steps of 0.5 ms accepted: the run completes,
+    each of the 100 steps retaken as 2 substeps (an event each), and every sample equals the run
+    at 0.5 ms (the same RK4 substeps). Isolated, the child saves and restores the FMU's state on
+    the master's word: the same events and numbers, bit for bit."""
+    d = dirs("case")
+    s = scenario(d / "s.toml", fault_fmus[v], fault="discard")
+    s.write_text(s.read_text().replace("fault = 2", "fault = 2, max_step = 0.0005, duration = 0.0995"))
+    res = cosim.run(s, log=False)
+    assert res.status == "completed" and res.time[-1] == pytest.approx(1.0)
+    rejected = [e for e in res.events if e.kind == "step rejected"]
+    assert len(rejected) == 100 and all("2 substeps" in e.message and e.source == "plant" for e in rejected)
+    assert rejected[0].t == pytest.approx(0.5) and rejected[-1].t == pytest.approx(0.599)
+    fine = cosim.run(s, log=False, step=0.0005)
+    assert not [e for e in fine.events if e.kind == "step rejected"]
+    np.testing.assert_allclose(fine.time[::2], res.time, atol=1e-12)
+    np.testing.assert_allclose(res["plant.x"], fine["plant.x"][::2], rtol=0, atol=1e-12)
+
+    iso = cosim.run(s, log=False, isolate=True)
+    assert iso.status == "completed" and iso.events == res.events
+    np.testing.assert_array_equal(iso.data, res.data)
+    assert main(["run", str(s), "--out", str(d / "out"), "-q", "--isolate"]) == 0
+    assert "completed" in capsys.readouterr().out
+    verify(rrd(d))
+
+
+@VERSIONS
 def test_nan_output_is_a_diverged_result_with_its_time(dirs, fault_fmus, capsys, v):
     d = dirs("case")
     s = scenario(d / "s.toml", fault_fmus[v], fault="nan")
@@ -179,6 +229,19 @@ def test_isolated_runs_give_the_same_numbers_as_in_process():
     assert iso.components["robot"] == ref.components["robot"]
     np.testing.assert_array_equal(iso.time, ref.time)
     np.testing.assert_array_equal(iso.data, ref.data)
+
+
+def test_isolated_fmu_takes_the_connected_inputs_at_t0(fmu_cache):
+    """The child leaves initialization mode only when the master sends the inputs at t0: ddq of
+    the Puma arm at t0 is D^-1 (tau - C dq - g) with the controller's torque at t0, not with the
+    start value 0 of tau (22 rad/s^2 off on joint 3 when the child left it without them)."""
+    from cosim import robots
+    path = ROOT / "scenarios" / "computed_torque_puma560.toml"
+    res = cosim.run(path, t_end=0.002, log=False, isolate=True)
+    q, dq, ddq, tau = (res[n][0] for n in ("robot.q", "robot.dq", "robot.ddq", "controller.tau"))
+    arm = robots.load("puma560")
+    np.testing.assert_allclose(arm.inverse_dynamics(q, dq, ddq), tau, rtol=1e-9, atol=1e-9)
+    assert np.abs(arm.forward_dynamics(q, dq, np.zeros_like(tau)) - ddq).max() > 10.0
 
 
 def test_isolated_feedthrough_output_follows_its_input(tmp_path, fault_fmus):
@@ -299,7 +362,11 @@ def test_signals_and_kill_on_a_long_logged_run(dirs, fault_fmus):
         if name == "KILL":
             m = progress_marks(d / "marks")
             return len(m) > 1 and m[-1, 1] - m[0, 1] > 3.0
-        return bool(list((d / "out").glob("*.rrd")))
+        files = list((d / "out").glob("*.rrd"))
+        try:  # past t = 0.5 s in the file (under load a run can be slow to get there)
+            return bool(files) and read_scalars(files[0], X)[0][-1] > 0.6
+        except (RuntimeError, ValueError, IndexError):  # the file is there, its first frames not yet
+            return False
 
     deadline = time.monotonic() + 60
     while not all(running(n) for n in runs) and time.monotonic() < deadline:
