@@ -204,6 +204,16 @@ def cmd_fmu_build(a) -> int:
     return EXIT_OK
 
 
+def _own_first(P: type, rows: list) -> list:
+    """A block's own parameters before those its Params inherits (a law's gains before the options
+    every adaptive law shares), ``model`` first."""
+    mro = [c for c in P.__mro__ if c is not object]
+
+    def depth(name: str) -> int:
+        return max((i for i, c in enumerate(mro) if name in c.__dict__.get("__annotations__", {})), default=0)
+    return sorted(rows, key=lambda r: (r[0] != "model", depth(r[0])))
+
+
 def cmd_blocks(a) -> int:
     from . import params, registry
 
@@ -215,7 +225,7 @@ def cmd_blocks(a) -> int:
         if measures:
             print(f"    measures: {', '.join(measures)} (inputs also q_d, dq_d, ddq_d)")
         units = getattr(cls, "units", {})
-        for fname, tdesc, default in params.describe(cls.Params):
+        for fname, tdesc, default in _own_first(cls.Params, params.describe(cls.Params)):
             shown = default if isinstance(default, str) and default.startswith(("(", "diagonal")) else repr(default)
             unit = f"  [{units[fname]}]" if fname in units else ""
             print(f"    {fname:<14} {tdesc:<36} {shown}{unit}")

@@ -87,7 +87,7 @@ def test_master_fast_path_equals_the_pure_functions():
     ref = arm(q0=[0.2, -0.3], dq0=[1.0, 0.5])
     x, u, rows = ref.initial_state(), (np.array([3.0, -1.5]),), []
     for k in range(t.size):
-        held = u if k else (np.zeros(2),)  # at t0 no torque has been held yet
-        rows.append(np.concatenate(ref.output(k * H, x, held)))
+        # at t0 too: the master starts the blocks with the connected inputs (here the constant)
+        rows.append(np.concatenate(ref.output(k * H, x, u)))
         x = ref.update(k * H, x, u, H)
     np.testing.assert_array_equal(data, np.array(rows))
