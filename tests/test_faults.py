@@ -346,7 +346,7 @@ def progress_marks(path: Path) -> np.ndarray:
 def test_signals_and_kill_on_a_long_logged_run(dirs, fault_fmus):
     """A run of an hour of simulated time, logged with chunks too long to fill in the test (the wall
     time alone bounds the sends): SIGINT and SIGTERM stop it with a verified log and exit
-    130 / 143; kill -9 after a few seconds of running leaves a log whose data end at most one
+    130 / 143; kill -9 after 5 s of running leaves a log whose data end at most one
     second of wall time before the kill; the next start removes the killed run's temporary
     folder and names its log."""
     runs = {}
@@ -361,7 +361,7 @@ def test_signals_and_kill_on_a_long_logged_run(dirs, fault_fmus):
         assert p.poll() is None, p.communicate()
         if name == "KILL":
             m = progress_marks(d / "marks")
-            return len(m) > 1 and m[-1, 1] - m[0, 1] > 3.0
+            return len(m) > 1 and m[-1, 1] - m[0, 1] > 5.0
         files = list((d / "out").glob("*.rrd"))
         try:  # past t = 0.5 s in the file (under load a run can be slow to get there)
             return bool(files) and read_scalars(files[0], X)[0][-1] > 0.6
