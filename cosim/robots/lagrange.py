@@ -31,10 +31,17 @@ _INERTIA_BASIS = np.array([np.outer(_E[a], _E[b]) + (np.outer(_E[b], _E[a]) if a
 
 def skew(s: np.ndarray) -> np.ndarray:
     """[s x] for s of shape (..., 3)."""
-    z = np.zeros(s.shape[:-1])
-    return np.stack([np.stack([z, -s[..., 2], s[..., 1]], -1),
-                     np.stack([s[..., 2], z, -s[..., 0]], -1),
-                     np.stack([-s[..., 1], s[..., 0], z], -1)], -2)
+    out = np.zeros(s.shape + (3,))
+    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -s[..., 2], s[..., 1], -s[..., 0]
+    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = s[..., 2], -s[..., 1], s[..., 0]
+    return out
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b along the last axis, broadcast (np.cross without its axis bookkeeping)."""
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], -1)
 
 
 class LagrangeReference:
@@ -82,50 +89,57 @@ class LagrangeReference:
         return self._cache[1]
 
     def _compute_basis(self, q):
+        # Vectorized over the joints k, j <= i and over the parameters of one kind (the three
+        # axes of h, the six inertia entries): the terms written above, as batched matrix products.
         n = self.n
         T, z, o = self._joint_axes(q)
         g = self._gvec
         Dp = np.zeros((10 * n, n, n))
         dDp = np.zeros((10 * n, n, n, n))
         gp = np.zeros((10 * n, n))
+        E = _INERTIA_BASIS
         for i in range(n):
+            m = i + 1                       # joints 1..i+1 move link i
             p, R = T[i + 1][:3, 3], T[i + 1][:3, :3]
+            zi = z[:m]
             Jv, Jw = np.zeros((3, n)), np.zeros((3, n))
-            dJv, dJw, dR = np.zeros((n, 3, n)), np.zeros((n, 3, n)), np.zeros((n, 3, 3))
-            for j in range(i + 1):
-                Jw[:, j] = z[j]
-                Jv[:, j] = np.cross(z[j], p - o[j])
-            for k in range(i + 1):
-                dR[k] = skew(z[k]) @ R
-                for j in range(i + 1):
-                    if k < j:
-                        dJw[k, :, j] = np.cross(z[k], z[j])
-                        dJv[k, :, j] = np.cross(z[k], Jv[:, j])
-                    else:
-                        dJv[k, :, j] = np.cross(z[j], np.cross(z[k], p - o[k]))
+            Jw[:, :m] = zi.T
+            Jv[:, :m] = _cross(zi, p - o[:m]).T
+            dR = np.zeros((n, 3, 3))
+            dR[:m] = skew(zi) @ R
+            # dJw[k, :, j] = z_k x z_j for k < j; dJv[k, :, j] = z_k x Jv_j for k < j and
+            # z_j x (z_k x (p - o_k)) = z_j x Jv_k for k >= j
+            upper = np.triu(np.ones((m, m), bool), 1)[:, :, None]
+            JvT = Jv[:, :m].T
+            zz = _cross(zi[:, None, :], zi[None, :, :])
+            zJ = _cross(zi[:, None, :], JvT[None, :, :])
+            Jz = _cross(zi[None, :, :], JvT[:, None, :])
+            dJw, dJv = np.zeros((n, 3, n)), np.zeros((n, 3, n))
+            dJw[:m, :, :m] = np.where(upper, zz, 0.0).transpose(0, 2, 1)
+            dJv[:m, :, :m] = np.where(upper, zJ, Jz).transpose(0, 2, 1)
+            dJvT, dJwT = dJv.transpose(0, 2, 1), dJw.transpose(0, 2, 1)
             base = 10 * i
             # m
             Dp[base] = Jv.T @ Jv
-            dDp[base] = np.einsum("kai,aj->kij", dJv, Jv) + np.einsum("ai,kaj->kij", Jv, dJv)
-            dp = np.array([np.cross(z[k], p - o[k]) if k <= i else np.zeros(3) for k in range(n)])
-            gp[base] = -dp @ g
-            # h = m c, one axis at a time: D = -(M + M^T), M = Jv^T [R e x] Jw
-            for e in range(3):
-                S, dS = skew(R[:, e]), skew(dR[:, :, e])
-                M = Jv.T @ S @ Jw
-                dM = (np.einsum("kai,ab,bj->kij", dJv, S, Jw) + np.einsum("ai,kab,bj->kij", Jv, dS, Jw)
-                      + np.einsum("ai,ab,kbj->kij", Jv, S, dJw))
-                Dp[base + 1 + e] = -(M + M.T)
-                dDp[base + 1 + e] = -(dM + dM.transpose(0, 2, 1))
-                gp[base + 1 + e] = -dR[:, :, e] @ g
-            # inertia entries: D = Jw^T R E R^T Jw
-            for e, E in enumerate(_INERTIA_BASIS):
-                Wt = R @ E @ R.T
-                dW = dR @ E @ R.T + R @ E @ dR.transpose(0, 2, 1)
-                Dp[base + 4 + e] = Jw.T @ Wt @ Jw
-                dDp[base + 4 + e] = (np.einsum("kai,ab,bj->kij", dJw, Wt, Jw)
-                                     + np.einsum("ai,kab,bj->kij", Jw, dW, Jw)
-                                     + np.einsum("ai,ab,kbj->kij", Jw, Wt, dJw))
+            A = dJvT @ Jv
+            dDp[base] = A + A.transpose(0, 2, 1)
+            gp[base] = -Jv.T @ g            # dp/dq_k = z_k x (p - o_k) = Jv_k
+            # h = m c, the three axes e at once: D = -(M + M^T), M = Jv^T [R e x] Jw
+            S, dS = skew(R.T), skew(dR.transpose(2, 0, 1))       # (e, a, b), (e, k, a, b)
+            SJw = S @ Jw
+            M = Jv.T @ SJw
+            dM = dJvT[None] @ SJw[:, None] + Jv.T @ (dS @ Jw) + Jv.T @ (S[:, None] @ dJw[None])
+            Dp[base + 1: base + 4] = -(M + M.transpose(0, 2, 1))
+            dDp[base + 1: base + 4] = -(dM + dM.transpose(0, 1, 3, 2))
+            gp[base + 1: base + 4] = -(g @ dR).T
+            # the six inertia entries at once: D = Jw^T R E R^T Jw
+            W = R @ E @ R.T
+            RdE = dR[None] @ (E @ R.T)[:, None]                    # (e, k, a, b)
+            dW = RdE + RdE.transpose(0, 1, 3, 2)                 # E symmetric: R E dR^T = (dR E R^T)^T
+            WJw = W @ Jw
+            Dp[base + 4: base + 10] = Jw.T @ WJw
+            B = dJwT[None] @ WJw[:, None]                        # W symmetric: the third term is B^T
+            dDp[base + 4: base + 10] = B + Jw.T @ (dW @ Jw) + B.transpose(0, 1, 3, 2)
         return Dp, dDp, gp
 
     def _split(self, theta):
