@@ -726,16 +726,23 @@ def build_all(out_dir: Path, *, fmi_versions: Sequence[int] = (2, 3),
     """Build every model of ``fmus/`` for each FMI version into ``out_dir`` (``cosim fmu build``).
 
     A model generated per robot (:func:`robot_models`) is built for each of ``robots`` (default:
-    every shipped robot, ``cosim.robots.shipped()``)."""
-    paths = [build(m, fmi_version=v, out_dir=out_dir)
-             for m in available_models() for v in fmi_versions]
+    every shipped robot, ``cosim.robots.shipped()``). The compilers run in parallel, one per CPU
+    (builds write beside their target and rename, so concurrent builds are safe); the paths come
+    back in the order of the models, versions and robots."""
+    from concurrent.futures import ThreadPoolExecutor
+    jobs: list[tuple[str, int, str | Path | None]] = [
+        (m, v, None) for m in available_models() for v in fmi_versions]
     if robot_models():
         if robots is None:
             from .robots import shipped
             robots = shipped()
-        paths += [build(m, fmi_version=v, out_dir=out_dir, robot=r)
-                  for m in robot_models() for r in robots for v in fmi_versions]
-    return paths
+        jobs += [(m, v, r) for m in robot_models() for r in robots for v in fmi_versions]
+    if not jobs:
+        return []
+    guard.scratch_dir()     # made once here, not raced for by the threads
+    with ThreadPoolExecutor(max_workers=min(len(jobs), len(os.sched_getaffinity(0)))) as pool:
+        return list(pool.map(lambda job: build(job[0], fmi_version=job[1], out_dir=out_dir,
+                                               robot=job[2]), jobs))
 
 
 def resolve(model: str, fmi_version: int = 2, *, robot: str | Path | None = None) -> Path:

@@ -8,6 +8,7 @@ the continuous loop by O(h): the difference must be small at h = 1 ms and halve 
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import cosim
-from twolink_reference import A_TRUE, GAIN_92, Y, forward, trajectory
+from twolink_reference import A_TRUE, D_C, GAIN_92, Y, forward, trajectory
 
 SCENARIO = Path(__file__).parent.parent / "scenarios" / "slotine_li_2link.toml"
 LAM, KD = 20.0, 100.0
@@ -34,6 +35,16 @@ def closed_loop(t, z):
     return np.concatenate([dq, forward(A_TRUE, q, dq, tau), -GAIN_92 * (Yr.T @ r)])
 
 
+def test_the_reference_regressor_is_D_and_C_at_the_unit_vectors():
+    """Y is written out in twolink_reference.py; column i must be D(q; e_i) acc + C(q, dq; e_i) v."""
+    rng = np.random.default_rng(3)
+    for q, dq, v, acc in rng.normal(scale=3.0, size=(20, 4, 2)):
+        cols = [D_C(e, q, dq)[0] @ acc + D_C(e, q, dq)[1] @ v for e in np.eye(4)]
+        np.testing.assert_allclose(Y(q, dq, v, acc), np.column_stack(cols), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(Y(q, dq, v, acc) @ A_TRUE,
+                                   D_C(A_TRUE, q, dq)[0] @ acc + D_C(A_TRUE, q, dq)[1] @ v, atol=1e-12)
+
+
 @pytest.fixture(scope="module")
 def monolithic():
     sol = solve_ivp(closed_loop, (0, T_END), np.zeros(8), method="DOP853", rtol=1e-11, atol=1e-12,
@@ -42,7 +53,9 @@ def monolithic():
     return sol
 
 
+@functools.cache
 def cosimulated(h, robot):
+    """One run per (h, robot) in the session: the tests below only read the result."""
     ov = {"components.robot.fmu" if robot == "fmu" else "components.robot.block": "slotine_li_2link"}
     res = cosim.run(SCENARIO, t_end=T_END, step=h, overrides=ov, log=False)
     assert res.status == "completed", res.message

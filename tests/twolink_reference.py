@@ -34,17 +34,24 @@ def D_C(a, q, dq):
 
 
 def Y(q, dq, v, acc):
-    """Y(q, dq, v, acc) with Y a = D(q; a) acc + C(q, dq; a) v: column i at the unit vector e_i."""
-    cols = []
-    for i in range(4):
-        D, C = D_C(np.eye(4)[i], q, dq)
-        cols.append(D @ acc + C @ v)
-    return np.column_stack(cols)
+    """Y(q, dq, v, acc) with Y a = D(q; a) acc + C(q, dq; a) v: column i is D_C above at the unit
+    vector e_i, written out (the ODE right-hand sides call it thousands of times;
+    test_closed_loop.py checks it against D_C column by column)."""
+    c2, s2 = math.cos(q[1]), math.sin(q[1])
+    w = dq[0] + dq[1]
+    return np.array([
+        [acc[0], acc[1],
+         c2 * (2 * acc[0] + acc[1]) - s2 * (dq[1] * v[0] + w * v[1]),
+         s2 * (2 * acc[0] + acc[1]) + c2 * (dq[1] * v[0] + w * v[1])],
+        [0.0, acc[0] + acc[1], c2 * acc[0] + s2 * dq[0] * v[0], s2 * acc[0] - c2 * dq[0] * v[0]]])
 
 
 def forward(a, q, dq, tau):
+    """ddq = D^-1 (tau - C dq), the 2 x 2 solve by Cramer's rule."""
     D, C = D_C(a, q, dq)
-    return np.linalg.solve(D, tau - C @ dq)
+    b = tau - C @ dq
+    det = D[0, 0] * D[1, 1] - D[0, 1] * D[1, 0]
+    return np.array([D[1, 1] * b[0] - D[0, 1] * b[1], D[0, 0] * b[1] - D[1, 0] * b[0]]) / det
 
 
 def trajectory(name: str):
