@@ -39,6 +39,7 @@ Example::
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import math
@@ -644,8 +645,17 @@ def build(model: str, *, fmi_version: int = 2, out_dir: Path | None = None,
         spec.name, fmi_version)
 
     if not target.is_file():
-        _compile_fmu(spec, fmi_version, cc, plat, target, source_dir, common_files, fmi_headers,
-                     model_files, extra)
+        # one compiler per key: a second process or thread asking for the same build waits and
+        # takes the finished file (the rename below already keeps readers safe without it)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(target.with_name(".build.lock"), os.O_CREAT | os.O_RDWR | os.O_CLOEXEC, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            if not target.is_file():
+                _compile_fmu(spec, fmi_version, cc, plat, target, source_dir, common_files,
+                             fmi_headers, model_files, extra)
+        finally:
+            os.close(fd)
     if out_dir is None:
         return target
     out = Path(out_dir) / target.name
