@@ -44,6 +44,7 @@ Example::
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import math
@@ -683,8 +684,17 @@ def build(model: str, *, fmi_version: int = 2, out_dir: Path | None = None,
         spec.name, fmi_version)
 
     if not target.is_file():
-        _compile_fmu(spec, fmi_version, cc, plat, target, source_dir, common_files, fmi_headers,
-                     model_files, extra)
+        # one compiler per key: a second process or thread asking for the same build waits and
+        # takes the finished file (the rename below already keeps readers safe without it)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(target.with_name(".build.lock"), os.O_CREAT | os.O_RDWR | os.O_CLOEXEC, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            if not target.is_file():
+                _compile_fmu(spec, fmi_version, cc, plat, target, source_dir, common_files,
+                             fmi_headers, model_files, extra)
+        finally:
+            os.close(fd)
     if out_dir is None:
         return target
     out = Path(out_dir) / target.name
@@ -765,16 +775,23 @@ def build_all(out_dir: Path, *, fmi_versions: Sequence[int] = (2, 3),
     """Build every model of ``fmus/`` for each FMI version into ``out_dir`` (``cosim fmu build``).
 
     A model generated per robot (:func:`robot_models`) is built for each of ``robots`` (default:
-    every shipped robot, ``cosim.robots.shipped()``)."""
-    paths = [build(m, fmi_version=v, out_dir=out_dir)
-             for m in available_models() for v in fmi_versions]
+    every shipped robot, ``cosim.robots.shipped()``). The compilers run in parallel, one per CPU
+    (builds write beside their target and rename, so concurrent builds are safe); the paths come
+    back in the order of the models, versions and robots."""
+    from concurrent.futures import ThreadPoolExecutor
+    jobs: list[tuple[str, int, str | Path | None]] = [
+        (m, v, None) for m in available_models() for v in fmi_versions]
     if robot_models():
         if robots is None:
             from .robots import shipped
             robots = shipped()
-        paths += [build(m, fmi_version=v, out_dir=out_dir, robot=r)
-                  for m in robot_models() for r in robots for v in fmi_versions]
-    return paths
+        jobs += [(m, v, r) for m in robot_models() for r in robots for v in fmi_versions]
+    if not jobs:
+        return []
+    guard.scratch_dir()     # made once here, not raced for by the threads
+    with ThreadPoolExecutor(max_workers=min(len(jobs), len(os.sched_getaffinity(0)))) as pool:
+        return list(pool.map(lambda job: build(job[0], fmi_version=job[1], out_dir=out_dir,
+                                               robot=job[2]), jobs))
 
 
 def resolve(model: str, fmi_version: int = 2, *, robot: str | Path | None = None,
