@@ -15,8 +15,9 @@ os.environ.setdefault("CI", "1")  # Rerun's CLI and viewer collect no analytics 
 @pytest.fixture(scope="session", autouse=True)
 def fmu_cache(tmp_path_factory) -> Path:
     """FMUs and native libraries built in this session go to a fresh cache, never the user's, so
-    every run of the suite also tests building them from the sources. Under pytest-xdist (if installed) the
-    workers of one run share it (a build takes a lock per key, so each FMU is compiled once)."""
+    every run of the suite also tests building them from the sources. Under pytest-xdist (if
+    installed) the workers of one run share it (a build takes a lock per key, so each FMU is
+    compiled once)."""
     if os.environ.get("PYTEST_XDIST_WORKER"):
         path = tmp_path_factory.getbasetemp().parent / "fmu_cache"   # the run's, not the worker's
         path.mkdir(exist_ok=True)
