@@ -310,7 +310,7 @@ def test_ctrl_c_stops_an_fmu_that_hangs_in_process(dirs, fault_fmus):
         procs[v] = (d, spawn(["run", str(s), "-q"], d))
     for v, (d, p) in procs.items():
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:  # until the row at t = 0.5 s is in the file
+        while time.monotonic() < deadline:  # until the rows up to t = 0.499 s are in the file
             files = list((d / "out").glob("*.rrd"))
             try:
                 if files and len(read_scalars(files[0], X)[0]) >= 500:
@@ -318,6 +318,7 @@ def test_ctrl_c_stops_an_fmu_that_hangs_in_process(dirs, fault_fmus):
             except (RuntimeError, ValueError):  # the file is there, its first frames not yet
                 pass
             time.sleep(0.1)
+        time.sleep(0.5)  # the last step before the hang takes microseconds: now it is in doStep
         p.send_signal(signal.SIGINT)
     for v, (d, p) in procs.items():
         _, err = p.communicate(timeout=30)
