@@ -261,7 +261,10 @@ class AdaptiveController(TrackingController):
         self._theta_hat0 = th0
         self._robust = P.sigma > 0 or P.sigma0 > 0 or P.dead_zone > 0
         self._pi = P.update == "proportional_integral"
+        # Decided once, not per step: whether the law has a projection set.
+        self._constrained = type(self).constraint is not AdaptiveController.constraint
         self._law_cache: tuple[float, Law, np.ndarray] | None = None
+        self._rate_cache: tuple | None = None
         self._k = 0
         self._layout: dict = {}
         self.state = States({})
@@ -308,15 +311,16 @@ class AdaptiveController(TrackingController):
 
     def start(self, t0: float) -> None:
         self._k = 0
-        self._law_cache = None
+        self._law_cache = self._rate_cache = None
         super().start(t0)
         self._fresh = True
 
-    def io(self, t: float) -> None:
+    def io(self, t: float) -> None:   # PythonBlock.io inlined (every output is feedthrough)
+        self.u = u = self._get_u(self._vals)
         if self._fresh:
             self._fresh = False
-            self.x = self._initial_x(self.signals(t, self._get_u(self._vals)))
-        super().io(t)
+            self.x = self._initial_x(self.signals(t, u))
+        self._vals[self._out_slice] = self.output(t, self.x, u)
 
     # -- the block --------------------------------------------------------------------------------
     def _evaluate(self, t: float, x: np.ndarray, u: tuple) -> tuple[Law, np.ndarray]:
@@ -338,13 +342,21 @@ class AdaptiveController(TrackingController):
     def update(self, t, x, u, h):
         c = self._law_cache
         L = c[1] if c is not None and c[0] == t else self._evaluate(t, x, u)[0]
+        m = self.params.update_period
+        k, self._k = self._k, self._k + 1
+        step = m == 1 or k % m == 0
+        if not L.dx and not self._layout:   # x is theta_hat alone: one new array, no copy
+            if not step:
+                return x
+            x = x + (h * m) * self.rate_of(x, L)
+            if self._box:
+                np.clip(x, self.theta_min, self.theta_max, out=x)
+            return x
         x = x.copy()
         if L.dx:
             for k, d in L.dx.items():
                 x[self._layout[k][0]] += h * np.ravel(d)
-        m = self.params.update_period
-        k, self._k = self._k, self._k + 1
-        if m == 1 or k % m == 0:
+        if step:
             thI = x[:self.p]
             thI += (h * m) * self.rate_of(thI, L)
             if self._box:
@@ -352,7 +364,20 @@ class AdaptiveController(TrackingController):
         return x
 
     def rate_of(self, theta_hat: np.ndarray, L: Law) -> np.ndarray:
-        """theta_hat' from the law's driving term, with the robust modifications and projection."""
+        """theta_hat' from the law's driving term, with the robust modifications and projection.
+
+        Kept for the step: a law that needs theta_hat' itself (middleton_goodwin) calls this in
+        ``law`` and the update would compute it again from the same rho, estimate and gain."""
+        G = self.adaptation_gain()
+        key = theta_hat.tobytes()
+        c = self._rate_cache
+        if c is not None and c[0] is L.rho and c[1] is L.err and c[2] is G and c[3] == key:
+            return c[4]
+        rate = self._rate(theta_hat, L, G)
+        self._rate_cache = (L.rho, L.err, G, key, rate)   # holding rho keeps its id unique
+        return rate
+
+    def _rate(self, theta_hat: np.ndarray, L: Law, G: np.ndarray) -> np.ndarray:
         P = self.params
         rho = L.rho
         if self._robust:
@@ -366,13 +391,12 @@ class AdaptiveController(TrackingController):
                 s_ = P.sigma0 * min(1.0, max(0.0, nth / P.M0 - 1.0))
                 if s_ > 0:
                     rho = rho - s_ * theta_hat
-        G = self.adaptation_gain()
         rate = G.dot(rho)
         if self._box:   # diagonal Gamma: stop a component at its bound when it points outwards
             out = ((theta_hat >= self.theta_max) & (rate > 0)) | ((theta_hat <= self.theta_min) & (rate < 0))
             if out.any():
                 rate = np.where(out, 0.0, rate)
-        con = self.constraint(theta_hat)
+        con = self.constraint(theta_hat) if self._constrained else None
         if con is not None:
             g, dg = con
             if g > 0:

@@ -107,7 +107,8 @@ class MiddletonGoodwin(AdaptiveController):
     def Y_D(self, q, x):
         """Y_D(q, x) theta = D(q; theta) x."""
         z = self._zero
-        return self.model.regressor(q, z, z, x) - self.model.regressor(q, z, z, z)
+        Y = self.model.regressor(q, z, z, x)
+        return Y if getattr(self.model, "gravity_free", False) else Y - self.model.regressor(q, z, z, z)
 
     def Y_Ddot(self, q, dq, h=1e-6):
         """Y_Ddot(q, q') theta = D'(q, q'; theta) q', the derivative of Y_D along q'."""

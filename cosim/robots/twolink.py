@@ -7,7 +7,8 @@ Horizontal plane, so g = 0. In the parameters a = (a1, a2, a3, a4) of Property 3
 
 This C is the Christoffel one (eq. 18): dD/dt - 2C is skew. Written with scalars, not numpy
 matrix calls, because the controller evaluates it every step and 2 x 2 numpy calls cost more than
-the arithmetic.
+the arithmetic; the scalars are Python floats (``tolist``), as arithmetic on numpy scalars costs
+some ten times more (the same IEEE operations, so the same numbers).
 """
 
 from __future__ import annotations
@@ -49,20 +50,28 @@ class SlotineLi2Link:
     name: str = "slotine_li_2link"
     n: int = 2
     param_names: tuple[str, ...] = ("a1", "a2", "a3", "a4")
+    gravity_free = True   # horizontal plane: g = 0, so Y(q, 0, 0, 0) = 0 (a law may skip it)
 
     def __post_init__(self) -> None:
         self.theta = self.params.a()
 
+    def _a(self, theta) -> list[float]:
+        """a1..a4 as Python floats (the true ones when theta is None)."""
+        return (self.theta if theta is None else np.asarray(theta, dtype=float)).tolist()
+
     def inertia(self, q, theta=None):
-        a1, a2, a3, a4 = self.theta if theta is None else theta
-        c2, s2 = math.cos(q[1]), math.sin(q[1])
+        a1, a2, a3, a4 = self._a(theta)
+        q2 = float(q[1])
+        c2, s2 = math.cos(q2), math.sin(q2)
         d12 = a2 + a3 * c2 + a4 * s2
         return np.array([[a1 + 2.0 * a3 * c2 + 2.0 * a4 * s2, d12], [d12, a2]])
 
     def coriolis(self, q, dq, theta=None):
-        _, _, a3, a4 = self.theta if theta is None else theta
-        h = a3 * math.sin(q[1]) - a4 * math.cos(q[1])
-        return np.array([[-h * dq[1], -h * (dq[0] + dq[1])], [h * dq[0], 0.0]])
+        _, _, a3, a4 = self._a(theta)
+        q2 = float(q[1])
+        dq1, dq2 = float(dq[0]), float(dq[1])
+        h = a3 * math.sin(q2) - a4 * math.cos(q2)
+        return np.array([[-h * dq2, -h * (dq1 + dq2)], [h * dq1, 0.0]])
 
     def gravity(self, q, theta=None):
         return np.zeros(2)
@@ -72,14 +81,16 @@ class SlotineLi2Link:
 
     def forward_dynamics(self, q, dq, tau, theta=None):
         """q'' = D^-1 (tau - C dq - g), by Cramer's rule on the 2 x 2 system."""
-        a1, a2, a3, a4 = self.theta if theta is None else theta
-        c2, s2 = math.cos(q[1]), math.sin(q[1])
+        a1, a2, a3, a4 = self._a(theta)
+        q2 = float(q[1])
+        c2, s2 = math.cos(q2), math.sin(q2)
         d11 = a1 + 2.0 * a3 * c2 + 2.0 * a4 * s2
         d12 = a2 + a3 * c2 + a4 * s2
         h = a3 * s2 - a4 * c2
-        dq1, dq2 = dq[0], dq[1]
-        b1 = tau[0] + h * dq2 * dq1 + h * (dq1 + dq2) * dq2
-        b2 = tau[1] - h * dq1 * dq1
+        dq1, dq2 = float(dq[0]), float(dq[1])
+        tau1, tau2 = float(tau[0]), float(tau[1])
+        b1 = tau1 + h * dq2 * dq1 + h * (dq1 + dq2) * dq2
+        b2 = tau2 - h * dq1 * dq1
         det = d11 * a2 - d12 * d12
         return np.array([(a2 * b1 - d12 * b2) / det, (d11 * b2 - d12 * b1) / det])
 
