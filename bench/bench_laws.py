@@ -2,11 +2,13 @@
 
     python bench/bench_laws.py             # each scenarios/<law>_2link.toml, 10 s at 1 kHz, logged
     python bench/bench_laws.py --no-log    # the same without the .rrd log
-    python bench/bench_laws.py --repeat 5
+    python bench/bench_laws.py --repeat 5 --law slotine_li
 
 For each shipped law scenario (a `controller` block that is a registered law), the run's wall
 time (best of --repeat), the real-time factor, and the per-step cost of the controller alone
-(its io + advance, timed over the same number of steps on recorded inputs). Targets (issue 6):
+(its io + advance, timed over the same number of steps on recorded inputs); then the floor, a
+Slotine-Li step written by hand on the same inputs without the framework (numpy, and Python
+floats), to show how far the framework's controller is from it. Targets (issue 6):
 Slotine-Li >= 50x real time, every law >= 30x, with logging. The machine is shared and its speed
 varies: compare the rows of one run with each other.
 """
@@ -14,6 +16,7 @@ varies: compare the rows of one run with each other.
 from __future__ import annotations
 
 import argparse
+import math
 import tempfile
 import time
 import tomllib
@@ -37,30 +40,124 @@ def law_scenarios() -> list[tuple[str, Path]]:
     return out
 
 
+def recorded_inputs(res, built, steps: int) -> list[tuple]:
+    """The controller's inputs at each step of the run ``res``, as the master handed them."""
+    c = built.master.by_name["controller"]
+    src = {(d, dp): f"{s}.{sp}" for (d, dp), (s, sp) in built.master.source.items()}
+    cols = [res[src[("controller", p.name)]] for p in c.inputs]
+    return [tuple(col[k] for col in cols) for k in range(min(steps, len(res.time)))]
+
+
 def controller_cost(res, scn: Path, steps: int) -> float:
     """Microseconds per step of the controller block alone, fed the run's own recorded inputs."""
-    import cosim
     from cosim.runner import build
     from cosim.scenario import load
 
     built = build(load(scn, {}, t_end=1.0))
     try:
         c = built.master.by_name["controller"]
-        src = {(d, dp): f"{s}.{sp}" for (d, dp), (s, sp) in built.master.source.items()}
-        cols = [res[src[("controller", p.name)]] for p in c.inputs]
+        inputs = recorded_inputs(res, built, steps)
         n_in = len(c.inputs)
         vals = [None] * (n_in + len(c.outputs))
         c.bind(vals, range(n_in), range(n_in, n_in + len(c.outputs)))
         c.comm_step = h = built.scenario.step
-        rows = min(steps, len(res.time))
-        inputs = [tuple(col[k] for col in cols) for k in range(rows)]
         c.start(0.0)
         t0 = time.perf_counter()
-        for k in range(rows):
-            vals[:n_in] = inputs[k]
+        for k, u in enumerate(inputs):
+            vals[:n_in] = u
             c.io(k * h)
             c.advance(k * h, h)
-        return (time.perf_counter() - t0) / rows * 1e6
+        return (time.perf_counter() - t0) / len(inputs) * 1e6
+    finally:
+        built.close()
+
+
+# -- the floor: one Slotine-Li step written by hand, no framework ---------------------------------
+# The same law as controllers/slotine_li.py (tutorial eqs. 92, 91, 96, 94, 97, 86) on the two-link
+# arm of Slotine & Li (Applied Nonlinear Control, Example 9.2), with diagonal gains, computing
+# the same outputs (tau, theta_hat at the next step, V): what a step costs without the base, the
+# block and the model object. Two versions: numpy on 2-vectors, and Python floats.
+
+def floor_numpy(u, th, lam, kd, gi, theta, gam, h):
+    q, dq, q_d, dq_d, ddq_d = u
+    e, de = q - q_d, dq - dq_d
+    v = dq_d - lam * e
+    a = ddq_d - lam * de
+    r = dq - v
+    c2, s2 = math.cos(q.item(1)), math.sin(q.item(1))
+    (dq1, dq2), (v1, v2), (ac1, ac2) = dq.tolist(), v.tolist(), a.tolist()   # scalars as floats
+    cv1 = -(dq2 * v1 + (dq1 + dq2) * v2)
+    cv2 = dq1 * v1
+    Y = np.array([[ac1, ac2, 2 * c2 * ac1 + c2 * ac2 + s2 * cv1, 2 * s2 * ac1 + s2 * ac2 - c2 * cv1],
+                  [0.0, ac1 + ac2, c2 * ac1 + s2 * cv2, s2 * ac1 - c2 * cv2]])
+    tau = Y.dot(th) - kd * r
+    a1, a2, a3, a4 = theta.tolist()
+    d12 = a2 + a3 * c2 + a4 * s2
+    D = np.array([[a1 + 2 * a3 * c2 + 2 * a4 * s2, d12], [d12, a2]])
+    tt = th - theta
+    V = 0.5 * r.dot(D.dot(r)) + 0.5 * tt.dot(gam * tt)
+    return tau, th - (h * gi) * r.dot(Y), V
+
+
+def floor_floats(u, th, lam, kd, gi, theta, gam, h):
+    q, dq, q_d, dq_d, ddq_d = u
+    _, q2 = q.tolist()
+    dq1, dq2 = dq.tolist()
+    qd1, qd2 = q_d.tolist()
+    vd1, vd2 = dq_d.tolist()
+    ad1, ad2 = ddq_d.tolist()
+    l1, l2 = lam
+    k1, k2 = kd
+    th1, th2, th3, th4 = th
+    e1, e2 = q.item(0) - qd1, q2 - qd2
+    v1, v2 = vd1 - l1 * e1, vd2 - l2 * e2
+    a1_, a2_ = ad1 - l1 * (dq1 - vd1), ad2 - l2 * (dq2 - vd2)
+    r1, r2 = dq1 - v1, dq2 - v2
+    c2, s2 = math.cos(q2), math.sin(q2)
+    cv1 = -(dq2 * v1 + (dq1 + dq2) * v2)
+    cv2 = dq1 * v1
+    y13, y14 = 2 * c2 * a1_ + c2 * a2_ + s2 * cv1, 2 * s2 * a1_ + s2 * a2_ - c2 * cv1
+    y22, y23, y24 = a1_ + a2_, c2 * a1_ + s2 * cv2, s2 * a1_ - c2 * cv2
+    tau = np.array([a1_ * th1 + a2_ * th2 + y13 * th3 + y14 * th4 - k1 * r1,
+                    y22 * th2 + y23 * th3 + y24 * th4 - k2 * r2])
+    g1, g2, g3, g4 = gi
+    th_next = [th1 - h * g1 * (r1 * a1_), th2 - h * g2 * (r1 * a2_ + r2 * y22),
+               th3 - h * g3 * (r1 * y13 + r2 * y23), th4 - h * g4 * (r1 * y14 + r2 * y24)]
+    b1, b2, b3, b4 = theta
+    d12 = b2 + b3 * c2 + b4 * s2
+    V = 0.5 * ((b1 + 2 * b3 * c2 + 2 * b4 * s2) * r1 * r1 + 2 * d12 * r1 * r2 + b2 * r2 * r2)
+    V += 0.5 * sum(gm * (x - b) ** 2 for gm, x, b in zip(gam, th, theta))
+    return tau, th_next, np.array([V])
+
+
+def floor_cost(res, scn: Path, steps: int) -> tuple[float, float, float]:
+    """Microseconds per step of the two hand-written Slotine-Li steps (numpy, floats) on the
+    run's recorded inputs, and the largest difference of their torques from the block's."""
+    from cosim.runner import build
+    from cosim.scenario import load
+
+    built = build(load(scn, {}, t_end=1.0))
+    try:
+        c = built.master.by_name["controller"]
+        inputs = recorded_inputs(res, built, steps)
+        h = built.scenario.step
+        diag = [np.diag(M).copy() for M in (c.Lambda, c.K_D, c.Gamma_inv, c.Gamma)]
+        if any(not np.array_equal(M, np.diag(d)) for M, d in zip((c.Lambda, c.K_D, c.Gamma_inv, c.Gamma), diag)):
+            raise SystemExit("the floor is written for diagonal gains")
+        th0, theta = c.theta_hat_initial(), np.asarray(c.model.theta, dtype=float)
+        out, err = [], 0.0
+        for step, args in ((floor_numpy, (*diag[:3], theta, diag[3], h)),
+                           (floor_floats, (*(d.tolist() for d in diag[:3]), theta.tolist(), diag[3].tolist(), h))):
+            th = th0.copy() if step is floor_numpy else th0.tolist()
+            taus = []
+            t0 = time.perf_counter()
+            for u in inputs:
+                tau, th, V = step(u, th, *args)
+                taus.append(tau)
+            out.append((time.perf_counter() - t0) / len(inputs) * 1e6)
+            tau_block = res["controller.tau"][:len(taus)]
+            err = max(err, float(np.max(np.abs(np.array(taus) - tau_block))))
+        return out[0], out[1], err
     finally:
         built.close()
 
@@ -70,12 +167,14 @@ def main() -> None:
     ap.add_argument("--no-log", action="store_true")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--t-end", type=float, default=10.0)
+    ap.add_argument("--law", action="append", help="only this law (repeatable)")
     a = ap.parse_args()
     import cosim
 
     print(f"{'law':<20} {'wall s':>7} {'x real time':>12} {'us/step':>8} {'controller us/step':>19}  status")
     with tempfile.TemporaryDirectory() as out:
-        scns = law_scenarios()
+        scns = [(n, p) for n, p in law_scenarios() if not a.law or n in a.law]
+        floor = None
         cosim.run(scns[0][1], t_end=0.01, log=not a.no_log, out_dir=out)   # imports and builds, untimed
         for name, scn in scns:
             best, res = float("inf"), None
@@ -89,6 +188,14 @@ def main() -> None:
             cost = controller_cost(res, scn, 5000)
             print(f"{name:<20} {best:7.3f} {res.metrics['sim_time'] / best:12.1f} "
                   f"{best / max(steps, 1) * 1e6:8.1f} {cost:19.1f}  {res.status}")
+            if name == "slotine_li":
+                floor = (res, scn)
+        if floor is not None:
+            res, scn = floor
+            numpy_us, floats_us, err = floor_cost(res, scn, 5000)
+            print(f"{'floor: numpy':<20} {'':7} {'':12} {'':8} {numpy_us:19.1f}  Slotine-Li by hand, no framework")
+            print(f"{'floor: floats':<20} {'':7} {'':12} {'':8} {floats_us:19.1f}  "
+                  f"the same on Python floats (tau within {err:.1e} N.m of the block's)")
 
 
 if __name__ == "__main__":

@@ -87,6 +87,7 @@ class OuterLoop:
     def __init__(self, k: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray) -> None:
         self.k, self.A, self.B, self.C, self.D = k, A, B, C, D
         self.ns = A.shape[0]
+        self._k = bool(np.any(k))   # the terms that are zero by construction are skipped per step
 
     @classmethod
     def from_spec(cls, spec: Any, n: int, field: str, *, derivative: bool = False) -> "OuterLoop":
@@ -136,11 +137,15 @@ class OuterLoop:
 
     def y(self, x: np.ndarray, e: np.ndarray, de: np.ndarray) -> np.ndarray:
         """G(s) e."""
-        return self.k.dot(de) + self.C.dot(x) + self.D.dot(e)
+        if self._k and self.ns:
+            return self.k.dot(de) + self.C.dot(x) + self.D.dot(e)
+        if self._k:
+            return self.k.dot(de) + self.D.dot(e)
+        return self.C.dot(x) + self.D.dot(e) if self.ns else self.D.dot(e)
 
     def sy(self, x: np.ndarray, e: np.ndarray, de: np.ndarray) -> np.ndarray:
         """s G(s) e, for a proper G (k = 0): no q'' needed."""
-        return self.C.dot(self.A.dot(x) + self.B.dot(e)) + self.D.dot(de)
+        return self.C.dot(self.A.dot(x) + self.B.dot(e)) + self.D.dot(de) if self.ns else self.D.dot(de)
 
     def frequency_response(self, w: np.ndarray) -> np.ndarray:
         """G(jw) without the k s part, n x n for each w."""
