@@ -31,11 +31,11 @@ def solve_pd(D: np.ndarray, b: np.ndarray) -> np.ndarray | None:
     """D^-1 b for a symmetric D, or None when D is not positive definite. Two joints by Cramer's
     rule (a numpy solve costs some 20 us a step); more by Cholesky."""
     if D.shape[0] == 2:
-        d11, d12, d22 = D[0, 0], D[0, 1], D[1, 1]
+        (d11, d12), (_, d22) = D.tolist()          # Python floats: numpy scalars cost more
         det = d11 * d22 - d12 * d12
         if not (d11 > 0.0 and det > 0.0):
             return None
-        b1, b2 = b[0], b[1]
+        b1, b2 = b.tolist()
         return np.array([(d22 * b1 - d12 * b2) / det, (d11 * b2 - d12 * b1) / det])
     try:
         L = np.linalg.cholesky(D)

@@ -91,9 +91,10 @@ class Craig(PDAdaptive):
 
     def margin(self, th):
         """g(theta_hat) of the projection set {g <= 0} and its gradient."""
-        b = 2.0 * th[1] - th[0]
-        R = math.sqrt(b * b + 4.0 * (th[2] * th[2] + th[3] * th[3] + self.params.epsilon))
-        return R - th[0], np.array([-b / R - 1.0, 2.0 * b / R, 4.0 * th[2] / R, 4.0 * th[3] / R])
+        a1, a2, a3, a4 = th.tolist()
+        b = 2.0 * a2 - a1
+        R = math.sqrt(b * b + 4.0 * (a3 * a3 + a4 * a4 + self.params.epsilon))
+        return R - a1, np.array([-b / R - 1.0, 2.0 * b / R, 4.0 * a3 / R, 4.0 * a4 / R])
 
     def law(self, t, s, theta_hat):
         a = self.outer(s)                                                   # (38, 40)

@@ -100,7 +100,7 @@ class MiddletonGoodwin(AdaptiveController):
     def constraint(self, th):
         if not self._twolink:
             return None
-        a1, a2, a3, a4 = th
+        a1, a2, a3, a4 = th.tolist()
         s = math.sqrt((2 * a2 - a1) ** 2 + 4 * a3 * a3 + 4 * a4 * a4 + 4 * self.epsilon)
         return s - a1, np.array([-(2 * a2 - a1) / s - 1, 2 * (2 * a2 - a1) / s, 4 * a3 / s, 4 * a4 / s])
 
