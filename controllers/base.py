@@ -264,6 +264,7 @@ class AdaptiveController(TrackingController):
         # Decided once, not per step: whether the law has a projection set.
         self._constrained = type(self).constraint is not AdaptiveController.constraint
         self._law_cache: tuple[float, Law, np.ndarray] | None = None
+        self._no_dth = np.zeros(p)   # theta_hat's increment between the steps of a discrete update
         self._rate_cache: tuple | None = None
         self._k = 0
         self._layout: dict = {}
@@ -345,22 +346,23 @@ class AdaptiveController(TrackingController):
         m = self.params.update_period
         k, self._k = self._k, self._k + 1
         step = m == 1 or k % m == 0
-        if not L.dx and not self._layout:   # x is theta_hat alone: one new array, no copy
-            if not step:
-                return x
-            x = x + (h * m) * self.rate_of(x, L)
-            if self._box:
-                np.clip(x, self.theta_min, self.theta_max, out=x)
-            return x
-        x = x.copy()
-        if L.dx:
-            for k, d in L.dx.items():
-                x[self._layout[k][0]] += h * np.ravel(d)
         if step:
-            thI = x[:self.p]
-            thI += (h * m) * self.rate_of(thI, L)
-            if self._box:
-                np.clip(thI, self.theta_min, self.theta_max, out=thI)
+            dth = (h * m) * self.rate_of(x[:self.p], L)
+        elif not self._layout:
+            return x
+        else:
+            dth = self._no_dth
+        if self._layout:   # one increment for the whole state: theta_hat, then each extra state
+            dx = L.dx or {}
+            unknown = dx.keys() - self._layout.keys()
+            if unknown:
+                raise KeyError(f"{type(self).__name__}.law returned dx for {sorted(unknown)}, which "
+                               f"initial_states does not declare ({', '.join(self._layout)})")
+            dth = np.concatenate([dth] + [h * np.ravel(dx[k]) if k in dx else np.zeros(sl.stop - sl.start)
+                                          for k, (sl, _) in self._layout.items()])
+        x = x + dth
+        if self._box:
+            np.clip(x[:self.p], self.theta_min, self.theta_max, out=x[:self.p])
         return x
 
     def rate_of(self, theta_hat: np.ndarray, L: Law) -> np.ndarray:
