@@ -189,13 +189,14 @@ def main() -> None:
             print(f"{name:<20} {best:7.3f} {res.metrics['sim_time'] / best:12.1f} "
                   f"{best / max(steps, 1) * 1e6:8.1f} {cost:19.1f}  {res.status}")
             if name == "slotine_li":
-                floor = (res, scn)
+                floor = (res, scn, cost)
         if floor is not None:
-            res, scn = floor
+            res, scn, cost = floor
             numpy_us, floats_us, err = floor_cost(res, scn, 5000)
-            print(f"{'floor: numpy':<20} {'':7} {'':12} {'':8} {numpy_us:19.1f}  Slotine-Li by hand, no framework")
-            print(f"{'floor: floats':<20} {'':7} {'':12} {'':8} {floats_us:19.1f}  "
-                  f"the same on Python floats (tau within {err:.1e} N.m of the block's)")
+            print(f"{'floor: numpy':<20} {'':7} {'':12} {'':8} {numpy_us:19.1f}  Slotine-Li by hand, no "
+                  f"framework: the block costs {cost / numpy_us:.1f}x")
+            print(f"{'floor: floats':<20} {'':7} {'':12} {'':8} {floats_us:19.1f}  the same on Python floats: "
+                  f"{cost / floats_us:.1f}x (tau within {err:.1e} N.m of the block's)")
 
 
 if __name__ == "__main__":
