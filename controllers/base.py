@@ -348,11 +348,11 @@ class AdaptiveController(TrackingController):
         step = m == 1 or k % m == 0
         if step:
             dth = (h * m) * self.rate_of(x[:self.p], L)
-        elif not self._layout:
+        elif not self._layout and not L.dx:
             return x
         else:
             dth = self._no_dth
-        if self._layout:   # one increment for the whole state: theta_hat, then each extra state
+        if self._layout or L.dx:   # one increment for the whole state: theta_hat, then each extra state
             dx = L.dx or {}
             unknown = dx.keys() - self._layout.keys()
             if unknown:

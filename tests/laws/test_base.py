@@ -169,3 +169,48 @@ def test_bad_update_parameters(field, value, needle):
         kw.setdefault("theta_max", np.array([0.5, 1, 1, 1]))
     with pytest.raises(ValueError, match=needle):
         SlotineLi("c", SlotineLi.Params(**kw))
+
+
+ADAPTIVE = [n for n in LAWS if issubclass(registry.get(n), AdaptiveController)]
+
+
+@pytest.mark.parametrize("name", ADAPTIVE)
+def test_the_step_caches_change_no_number(name):
+    """The update reuses the law evaluated for the outputs at the same instant, and theta_hat'
+    computed during the law (middleton_goodwin); a block that evaluates everything afresh at
+    every call gives the same outputs and states, bit for bit."""
+    cls = registry.get(name)
+    cached, fresh = cls("c", cls.Params()), cls("c", cls.Params())
+    fresh.rate_of = lambda th, L: fresh._rate(th, L, fresh.adaptation_gain())   # no theta_hat' cache
+    h, n_in = 1e-3, len(cached.inputs)
+    for b in (cached, fresh):
+        b.comm_step = h
+        b.bind([None] * (n_in + 3), range(n_in), range(n_in, n_in + 3))
+        b.start(0.0)
+    for k in range(30):
+        t = k * h
+        u = [0.2 * np.array([np.sin(3 * t + 0.1 * j), np.cos(2 * t + 0.1 * j)]) for j in range(n_in)]
+        for b in (cached, fresh):
+            b._vals[:n_in] = u
+            b.io(t)
+        fresh._law_cache = None                                                    # no law cache
+        for a, b in zip(cached._vals[n_in:], fresh._vals[n_in:]):
+            np.testing.assert_array_equal(a, b)
+        for b in (cached, fresh):
+            b.advance(t, h)
+        np.testing.assert_array_equal(cached.x, fresh.x)
+
+
+def test_a_derivative_for_an_undeclared_state_is_named():
+    class Stray(SlotineLi):
+        def law(self, t, s, theta_hat):
+            return super().law(t, s, theta_hat)._replace(dx={"w": np.ones(2)})
+
+    b = Stray("c", Stray.Params())
+    b.comm_step = 1e-3
+    b.bind([None] * 8, range(5), range(5, 8))
+    b.start(0.0)
+    b._vals[:5] = [np.zeros(2)] * 5
+    b.io(0.0)
+    with pytest.raises(KeyError, match=r"dx for \['w'\], which initial_states does not declare"):
+        b.advance(0.0, 1e-3)
