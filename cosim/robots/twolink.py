@@ -8,7 +8,7 @@ Horizontal plane, so g = 0. In the parameters a = (a1, a2, a3, a4) of Property 3
 This C is the Christoffel one (eq. 18): dD/dt - 2C is skew. Written with scalars, not numpy
 matrix calls, because the controller evaluates it every step and 2 x 2 numpy calls cost more than
 the arithmetic; the scalars are Python floats (``tolist``), as arithmetic on numpy scalars costs
-some ten times more (the same IEEE operations, so the same numbers).
+several times more (the same IEEE operations, so the same numbers).
 """
 
 from __future__ import annotations
