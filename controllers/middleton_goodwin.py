@@ -100,14 +100,15 @@ class MiddletonGoodwin(AdaptiveController):
     def constraint(self, th):
         if not self._twolink:
             return None
-        a1, a2, a3, a4 = th
+        a1, a2, a3, a4 = th.tolist()
         s = math.sqrt((2 * a2 - a1) ** 2 + 4 * a3 * a3 + 4 * a4 * a4 + 4 * self.epsilon)
         return s - a1, np.array([-(2 * a2 - a1) / s - 1, 2 * (2 * a2 - a1) / s, 4 * a3 / s, 4 * a4 / s])
 
     def Y_D(self, q, x):
         """Y_D(q, x) theta = D(q; theta) x."""
         z = self._zero
-        return self.model.regressor(q, z, z, x) - self.model.regressor(q, z, z, z)
+        Y = self.model.regressor(q, z, z, x)
+        return Y if getattr(self.model, "gravity_free", False) else Y - self.model.regressor(q, z, z, z)
 
     def Y_Ddot(self, q, dq, h=1e-6):
         """Y_Ddot(q, q') theta = D'(q, q'; theta) q', the derivative of Y_D along q'."""
