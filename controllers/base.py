@@ -354,7 +354,7 @@ class AdaptiveController(TrackingController):
             dth = self._no_dth
         if self._layout or L.dx:   # one increment for the whole state: theta_hat, then each extra state
             dx = L.dx or {}
-            unknown = dx.keys() - self._layout.keys()
+            unknown = dx.keys() - self._layout.keys() if k == 0 else ()   # a law's bug: checked once
             if unknown:
                 raise KeyError(f"{type(self).__name__}.law returned dx for {sorted(unknown)}, which "
                                f"initial_states does not declare ({', '.join(self._layout)})")

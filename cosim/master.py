@@ -381,8 +381,8 @@ class Master:
         if recorder is not None:
             slots = [self.slot[tuple(n.split(".", 1))] for n in recorder.names]
             rec_get = itemgetter(*slots) if len(slots) > 1 else (lambda v, s=slots[0]: (v[s],))
-        lim = {i: (diverge_bound if self._port_of_slot(i).bounded else math.inf) for i in range(self.n_outputs)}
-        check_slots = list(lim.items())
+        check_slots = [(i, diverge_bound if self._port_of_slot(i).bounded else math.inf)
+                       for i in range(self.n_outputs)]
         stop = guard.STOP
         clock = _time.monotonic
         wall0 = _time.perf_counter()
@@ -701,8 +701,11 @@ class Master:
         hit = recorder.first_beyond(bound) if recorder is not None else None
         return f"diverged at t = {hit[0]:.6g} s: {hit[1]} {hit[2]}" if hit else message
 
+    def _key_of_slot(self, i: int) -> tuple[str, str]:
+        return next(key for key, j in self.slot.items() if j == i)
+
     def _port_of_slot(self, i: int) -> Port:
-        b, p = next(key for key, j in self.slot.items() if j == i)
+        b, p = self._key_of_slot(i)
         return self.by_name[b].out_port(p)
 
     def _check(self, t: float, slots, bound: float) -> None:
@@ -710,7 +713,7 @@ class Master:
         for s, lim in slots:
             m = np.max(np.abs(vals[s]))
             if not m < lim:
-                b, p = next(key for key, i in self.slot.items() if i == s)
+                b, p = self._key_of_slot(s)
                 raise DivergedError(f"diverged at t = {t:.6g} s: {b}.{p} {_beyond_text(m, bound)}",
                                     time=t, block=b, port=p)
 
