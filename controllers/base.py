@@ -316,6 +316,14 @@ class AdaptiveController(TrackingController):
         super().start(t0)
         self._fresh = True
 
+    def get_state(self):   # for the master's rollback: the update counter is state too
+        return super().get_state(), self._k, self._fresh
+
+    def set_state(self, state) -> None:
+        base, self._k, self._fresh = state
+        super().set_state(base)
+        self._law_cache = self._rate_cache = None
+
     def io(self, t: float) -> None:   # PythonBlock.io inlined (every output is feedthrough)
         self.u = u = self._get_u(self._vals)
         if self._fresh:

@@ -214,3 +214,31 @@ def test_a_derivative_for_an_undeclared_state_is_named():
     b.io(0.0)
     with pytest.raises(KeyError, match=r"dx for \['w'\], which initial_states does not declare"):
         b.advance(0.0, 1e-3)
+
+
+def test_rollback_restores_the_update_counter():
+    """The master's rollback (get_state/set_state) with update_period = 3: steps taken again from
+    a saved state give what they gave the first time, the periodic update on the same steps."""
+    cls = registry.get("slotine_li")
+    b = cls("c", cls.Params(update_period=3))
+    h, n_in = 1e-3, len(b.inputs)
+    b.comm_step = h
+    b.bind([None] * (n_in + 3), range(n_in), range(n_in, n_in + 3))
+    b.start(0.0)
+
+    def step(k):
+        t = k * h
+        b._vals[:n_in] = [0.2 * np.array([np.sin(3 * t + 0.1 * j), np.cos(2 * t)]) for j in range(n_in)]
+        b.io(t)
+        b.advance(t, h)
+        return b.x.copy()
+
+    for k in range(4):
+        step(k)
+    saved = b.get_state()
+    first = [step(k) for k in range(4, 9)]   # 5 steps: not a multiple of the period
+    b.set_state(saved)
+    again = [step(k) for k in range(4, 9)]
+    np.testing.assert_array_equal(np.array(first), np.array(again))
+    changed = [not np.array_equal(a[:b.p], c[:b.p]) for a, c in zip(first, first[1:])]
+    assert changed == [False, True, False, False]   # theta_hat moves at step 6 only
