@@ -132,6 +132,9 @@ def _monitor_summary(mons: dict, w) -> None:
 
 
 def cmd_run(a) -> int:
+    if not a.no_log:  # first: the log's writer process imports rerun while this one starts
+        from .log import process
+        process.prestart()
     from . import runner
 
     bar = None

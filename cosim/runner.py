@@ -64,9 +64,13 @@ def _build(scn: Scenario, isolate: bool) -> Built:
     return Built(scn, blocks, master, shows)
 
 
-def open_log(built: Built, rrd: Path | None, *, spawn: bool = False, connect: str | None = None):
-    """The Rerun log of a run: every output port, and the layout the scenario declares."""
-    from .log import Arm, Estimate, Layout, Panel, RunLog, Signal, Track
+def open_log(built: Built, rrd: Path | None, *, spawn: bool = False, connect: str | None = None,
+             writer=None):
+    """The Rerun log of a run: every output port, and the layout the scenario declares, written
+    by ``writer`` (a started :class:`~cosim.log.process.LogProcess`; default: a new one), so that
+    this process never imports rerun."""
+    from .log.process import LogProcess
+    from .log.spec import Arm, Estimate, Layout, Panel, Signal, Track
 
     scn, sh = built.scenario, built.shows
     signals = [Signal(n, p.size, p.unit, p.description) for n, p in built.master.signals()]
@@ -79,9 +83,10 @@ def open_log(built: Built, rrd: Path | None, *, spawn: bool = False, connect: st
                     panels=[Panel(p.name, p.signals) for p in sh.panels], arm=arm)
     meta = {"scenario": scn.name, "file": scn.file, "t_end": scn.t_end, "step": scn.step,
             "blocks": {s.name: s.ref for s in scn.components}}
-    return RunLog(signals, layout=layout, path=rrd, spawn=spawn, connect=connect,
-                  recording_name=scn.name, chunk_rows=chunk_rows(scn), metadata=meta,
-                  scenario_text=scn.text, scenario_file=scn.file, t_span=scn.t_end - scn.t_start)
+    writer = writer if writer is not None else LogProcess.start()
+    return writer.open(signals, layout=layout, path=rrd, spawn=spawn, connect=connect,
+                       recording_name=scn.name, chunk_rows=chunk_rows(scn), metadata=meta,
+                       scenario_text=scn.text, scenario_file=scn.file, t_span=scn.t_end - scn.t_start)
 
 
 def describe_block(b: Block) -> str:
@@ -200,13 +205,21 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
         from .log import check_spawn
         check_spawn()
     guard.scratch_dir()  # made now, so that the folders of killed runs are removed at this start
-    with guard.signals():
-        return _run(scn, out=out, rrd=rrd, do_log=do_log, spawn=spawn, connect=connect, keep=keep,
-                    progress=progress, on_start=on_start, isolate=isolate)
+    from .log import process
+    # the log's writer process imports rerun while this one builds and simulates the run
+    writer = process.LogProcess.take() if do_log or spawn or connect else None
+    process.discard_pending()
+    try:
+        with guard.signals():
+            return _run(scn, out=out, rrd=rrd, do_log=do_log, spawn=spawn, connect=connect, keep=keep,
+                        progress=progress, on_start=on_start, isolate=isolate, writer=writer)
+    finally:
+        if writer is not None:
+            writer.close()  # the log is closed by now; this ends a writer never opened
 
 
 def _run(scn: Scenario, *, out, rrd, do_log, spawn, connect, keep, progress, on_start,
-         isolate) -> Result:
+         isolate, writer) -> Result:
     built = build(scn, isolate=isolate)
     master = built.master
     sig = master.signals()
@@ -236,7 +249,7 @@ def _run(scn: Scenario, *, out, rrd, do_log, spawn, connect, keep, progress, on_
         if do_log or spawn or connect:
             if rrd is not None:
                 rrd = _create_rrd(scn, out, rrd, created)
-            rlog = open_log(built, rrd, spawn=spawn, connect=connect)
+            rlog = open_log(built, rrd, spawn=spawn, connect=connect, writer=writer)
             sinks.append(rlog)
             guard.note_log(rrd)
 
@@ -287,6 +300,8 @@ def _run(scn: Scenario, *, out, rrd, do_log, spawn, connect, keep, progress, on_
     if rlog is not None:
         rlog.close(stats.message if stats.status != "completed" else None)
         guard.note_log(None)
+        if rlog.error is not None:  # the writer failed (disk full): the run did, for its log
+            raise rlog.error
     m = metrics.metrics()
     sim_time = stats.t_end - scn.t_start
     wall = stats.wall_time  # the master's loop, including starting the blocks

@@ -261,13 +261,17 @@ def test_command_line_process_ends_with_its_output_and_log_complete(tmp_path):
     assert not out.exists()
 
 
-def test_a_run_of_the_default_scenario_imports_neither_scipy_nor_control_nor_tqdm(tmp_path):
+def test_a_run_of_the_default_scenario_imports_neither_scipy_nor_control_nor_tqdm_nor_rerun(tmp_path):
     """Start-up time: these cost 0.3-1 s to import and a run of the Slotine-Li scenario needs none
-    of them (the progress bar is off without a terminal)."""
+    of them (the progress bar is off without a terminal; the log is written by a child process,
+    cosim.log.process, which imports rerun meanwhile): the log is still complete."""
     code = ("import sys; from cosim.cli import main; "
             f"rc = main(['run', {str(SCEN)!r}, '--t-end', '0.1', '--out', {str(tmp_path)!r}]); "
             "print(rc, *sorted(m for m in ('scipy', 'control', 'tqdm', 'rerun') if m in sys.modules))")
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert p.returncode == 0, p.stderr
-    assert p.stdout.split()[-2:] == ["0", "rerun"], p.stdout
+    assert p.stdout.split()[-1:] == ["0"], p.stdout
+    f = next(tmp_path.glob("*.rrd"))
+    assert rerun_verify(f).returncode == 0
+    assert read_scalars(f, "/robot/q/1")[0].size == 101

@@ -32,12 +32,28 @@ Entity paths
     recording properties          ``metadata`` (flattened) under the property ``cosim``
 
 Modules: :mod:`.spec` (signals, layout, planning), :mod:`.stream` (the recording, sending,
-flushing), :mod:`.layout` (blueprint), :mod:`.arm` (3D arm), :mod:`.readback` (reading files).
+flushing), :mod:`.layout` (blueprint), :mod:`.arm` (3D arm), :mod:`.readback` (reading files),
+:mod:`.process` (the log written by a child process, as ``cosim run`` does: the run's process
+never imports rerun).
+
+The names below are loaded on first use, so that ``cosim.log.process`` starts the writer process
+before numpy is imported.
 """
 
-from .readback import read_scalars
-from .spec import SIM_TIME, Arm, Estimate, Layout, Panel, Signal, Track
-from .stream import RunLog, check_connect, check_spawn
+import importlib
+
+_NAMES = {"read_scalars": "readback", "SIM_TIME": "spec", "Arm": "spec", "Estimate": "spec",
+          "Layout": "spec", "Panel": "spec", "Signal": "spec", "Track": "spec", "RunLog": "stream",
+          "check_connect": "stream", "check_spawn": "stream"}
 
 __all__ = ["Arm", "Estimate", "Layout", "Panel", "RunLog", "Signal", "SIM_TIME", "Track",
            "check_connect", "check_spawn", "read_scalars"]
+
+
+def __getattr__(name: str):
+    mod = _NAMES.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'cosim.log' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{mod}", __name__), name)
+    globals()[name] = value
+    return value

@@ -69,11 +69,13 @@ class Arm:
     ``fk(q)`` maps a batch of joint positions ``q`` of shape (N, n) to the points of the arm,
     shape (N, n_points, 3), in metres: the base, each joint and the tool tip, in order. It is
     called once per logged frame batch (vectorised), never per step. ``desired`` names a signal of
-    desired angles drawn as a translucent ghost arm.
+    desired angles drawn as a translucent ghost arm. ``fk = None``: the poses are computed by the
+    caller and given to :meth:`RunLog.draw <cosim.log.stream.RunLog.draw>` (the log's writer
+    process, see :mod:`cosim.log.process`).
     """
 
     q: str
-    fk: Callable[[np.ndarray], np.ndarray]
+    fk: Callable[[np.ndarray], np.ndarray] | None
     frames: Callable[[np.ndarray], np.ndarray] | None = None
     """Optional ``frames(q)``: the link frames 0..n of one configuration, (n + 1, 4, 4), drawn as
     small red-green-blue axis triads at ``/world/arm/frames``."""

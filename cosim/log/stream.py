@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import CosimError, UserError
-from .arm import ArmStream, camera, check_fk, ns_array
+from .arm import ArmPoses, arm_styles, camera, check_fk, ns_array, send_poses
 from .layout import blueprint
 from .spec import SIM_TIME, TRUE_COLOR, Layout, Signal, color, plan
 
@@ -163,6 +163,9 @@ class RunLog:
         about 1 kB per chunk sent (one chunk per entity per ``chunk_rows`` rows): 20 signals at
         1 kHz with 2000-row chunks add about 40 MB per simulated hour. ``footer=False`` keeps the
         memory flat for very long runs; ``rerun rrd optimize`` adds the footer afterwards.
+    arm_view
+        ``(camera, reach)`` of the 3D arm when its poses are computed elsewhere and given to
+        :meth:`draw` (``layout.arm.fk`` is None: the log's writer process, which has no fk).
 
     With no ``path``, no ``spawn`` and no ``connect`` the log is disabled: nothing is written,
     rerun is not imported and :meth:`append` does nothing.
@@ -174,7 +177,8 @@ class RunLog:
                  chunk_rows: int = 2000, metadata: Mapping[str, Any] | None = None,
                  scenario_text: str | None = None, scenario_file: str | None = None,
                  arm_fps: float = 60.0, footer: bool = True, viewer_port: int = 9876,
-                 t_span: float | None = None) -> None:
+                 t_span: float | None = None,
+                 arm_view: tuple[Mapping[str, Any], float] | None = None) -> None:
         self.signals = list(signals)
         self.viewer_port = int(viewer_port)
         self.layout = layout or Layout()
@@ -200,7 +204,7 @@ class RunLog:
         self._marker_dt = t_span / 40 if t_span and t_span > 0 and math.isfinite(t_span) else None
         self._marks = 0                 # true-value markers sent so far (at k * marker_dt)
         self._padded = False
-        self._arm: ArmStream | None = None
+        self._arm: ArmPoses | None = None
         self._flush_timeout = 30.0
         self.rec: Any = None
         self._active = self.enabled     # append() records rows
@@ -209,8 +213,13 @@ class RunLog:
             return
         self._camera, self._reach = None, 1.0
         if self._plan.arm_q is not None:
-            base, self._reach, pts = check_fk(self.layout.arm, self._plan.arm_q.stop - self._plan.arm_q.start)
-            self._camera = camera(base, self._reach, pts)
+            if self.layout.arm.fk is None:
+                if arm_view is None:
+                    raise UserError("run log: an arm without fk needs arm_view (camera, reach)")
+                self._camera, self._reach = dict(arm_view[0]), float(arm_view[1])
+            else:
+                base, self._reach, pts = check_fk(self.layout.arm, self._plan.arm_q.stop - self._plan.arm_q.start)
+                self._camera = camera(base, self._reach, pts)
         self.rec = self._open(spawn=spawn, connect=connect, application_id=application_id,
                               metadata=metadata, scenario_text=scenario_text,
                               scenario_file=scenario_file)
@@ -282,6 +291,11 @@ class RunLog:
             self._send(t, data[:, :self.width])
             self._t_sent = float(t[-1])
 
+    def draw(self, poses: Mapping[str, Any]) -> None:
+        """Send arm poses computed elsewhere (:meth:`cosim.log.arm.ArmPoses.poses`)."""
+        if self.enabled and not self._closed:
+            send_poses(_rr(), self.rec, poses)
+
     # -- events and end --------------------------------------------------------------------------
     def event(self, t: float, text: str, level: str = "INFO") -> None:
         """Log a text entry to ``/events`` at simulated time ``t`` (level INFO, WARN, ERROR...)."""
@@ -319,8 +333,8 @@ class RunLog:
             t_end = self.t_last if math.isfinite(self.t_last) else 0.0
             if self._n:
                 self._send_chunk()
-            if self._arm is not None:
-                self._arm.send_last()
+            if self._arm is not None and (last := self._arm.last()) is not None:
+                send_poses(_rr(), self.rec, last)
             self._event(t_end, status or f"run log closed at t = {t_end:.6g} s after {self.rows} rows",
                         "INFO" if status is None else "WARN")
         finally:
@@ -400,8 +414,10 @@ class RunLog:
                 rec.log(path, rr.SeriesPoints(names=f"{pe.names[i]} (range)", colors=(0, 0, 0, 0),
                                               marker_sizes=0.0), static=True)
         if p.arm_q is not None:
-            self._arm = ArmStream(rr, rec, p, self.layout.arm, self._reach, self.arm_fps,
-                                  lambda t, text: self._event(t, text, "WARN"))
+            arm_styles(rr, rec, p, self._reach)
+            if self.layout.arm.fk is not None:
+                self._arm = ArmPoses(p, self.layout.arm, self._reach, self.arm_fps,
+                                     lambda t, text: self._event(t, text, "WARN"))
         flat = _flatten(metadata or {})
         if flat:
             rec.send_property("cosim", rr.AnyValues(**{k: v for k, v in flat.items()}))
@@ -454,8 +470,8 @@ class RunLog:
             for pe in p.estimates:
                 for i, path in enumerate(pe.true_paths):
                     scalars(path, at, np.full(marks.size, pe.true[i]))
-        if self._arm is not None:
-            self._arm.send(t, data)
+        if self._arm is not None and (poses := self._arm.poses(t, data)) is not None:
+            send_poses(rr, rec, poses)
         self.rows += n
         # Written through before returning: what was sent survives a kill of the process.
         self._wait()

@@ -1,0 +1,396 @@
+"""A run's log written by a child process, the *writer*: the run's process never imports rerun.
+
+Importing rerun takes about 0.7 s in a fresh process (0.3 s of it ``rerun.blueprint``), longer
+than building and simulating the default scenario, and sending to Rerun costs the simulating
+process about 4 us a step. ``cosim run`` therefore starts the writer (``python -m
+cosim.log.process``) at its very beginning; the writer imports rerun on the other core while
+the run's process builds the scenario and simulates, and receives the recorder's chunks over a
+pipe. The run's process keeps what needs the run's objects: the plan of the signals (checked
+there, so that a bad layout is refused before anything runs), the arm's kinematics (the poses of
+the decimated frames are computed there, :class:`~cosim.log.arm.ArmPoses`, and sent as arrays).
+
+Parent::
+
+    w = LogProcess.start()                       # first thing: the child imports rerun meanwhile
+    log = w.open(signals, layout=layout, path="runs/x.rrd", recording_name="run")
+    log.write(t, data); log.event(t, "text", "WARN"); log.close()
+    # as RunLog: write() is the recorder's sink protocol; close() waits for the file to be closed
+
+Messages (stdin of the child): a 9-byte header, the kind (one byte) and the payload's length
+(``<Q``), then the payload: ``w`` a chunk, ``<QQ`` (rows N, width W) then the N times and the
+N x W values as raw float64; ``o`` (open: :class:`~cosim.log.stream.RunLog`'s arguments), ``a``
+(arm poses), ``e`` (an event) and ``c`` (close, with its status) pickled (protocol 5). The child
+answers on its stdout, one line each: ``ready`` once the log is open, ``user: MESSAGE`` or
+``error: MESSAGE`` when it fails (it then closes the file and exits).
+
+Failures
+    The parent dies (kill -9, a crash in an FMU): the pipe ends, and the child writes what it
+    received and closes the file, footer included (``rerun rrd verify`` passes).
+    The child fails (disk full) or dies: the parent's next write finds the pipe closed, or its
+    close reads the message; either raises :class:`~cosim.errors.CosimError` naming the file.
+    A child that neither reads nor dies: a write waits for it at most :data:`STALL_S` seconds,
+    the close :data:`CLOSE_S`; then the child is killed and the parent raises.
+    The child reads the pipe in a thread of its own, so the parent does not wait while the
+    child imports rerun; the thread holds at most :data:`QUEUE` messages (memory stays
+    bounded when the disk is slower than the simulation: then the pipe fills and the parent
+    waits, as it waited for its own flushes before).
+    The child runs in a session of its own: a Ctrl-C at the terminal reaches the run's process
+    only, which closes the log as it stops.
+
+This module imports nothing beyond the standard library until a log is opened, so that the CLI
+starts the writer before it imports numpy.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import pickle
+import select
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+STALL_S = 60.0      # longest wait for a child that does not read
+CLOSE_S = 60.0      # longest wait for the child to finish the file after the close
+QUEUE = 16          # messages the child's reader holds before the pipe fills
+PIPE_BYTES = 1 << 20  # the pipe's buffer (Linux: F_SETPIPE_SZ, at most /proc/sys/fs/pipe-max-size)
+_HEAD = struct.Struct("<cQ")
+_CHUNK = struct.Struct("<QQ")
+
+_pending: LogProcess | None = None
+
+
+def prestart() -> None:
+    """Start a writer now (the CLI's first step), for :meth:`LogProcess.take` to use."""
+    global _pending
+    if _pending is None:
+        import atexit
+        _pending = LogProcess.start()
+        atexit.register(discard_pending)
+
+
+def discard_pending() -> None:
+    """End a started writer nobody will use (a run without log, or refused input)."""
+    global _pending
+    w, _pending = _pending, None
+    if w is not None:
+        w.close()
+
+
+class LogProcess:
+    """The parent's side of one writer process: start it, :meth:`open` the log, then use it as
+    a sink (:meth:`write`, :meth:`event`, :meth:`close`, :attr:`t_last`), as a
+    :class:`~cosim.log.stream.RunLog`."""
+
+    def __init__(self, proc: subprocess.Popen) -> None:
+        self._proc = proc
+        self._fd = proc.stdin.fileno()
+        self._closed = False
+        self._opened = False
+        self.path: Path | None = None
+        self.enabled = False
+        self.error: Exception | None = None   # the child's failure, found by close()
+        self.t_last = float("nan")            # time of the last row written
+        self.width = 0
+        self._poses: Any = None
+        self._answer = b""
+
+    @classmethod
+    def start(cls) -> LogProcess:
+        root = str(Path(__file__).resolve().parents[2])   # this checkout's cosim, in the child too
+        env = dict(os.environ)
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        proc = subprocess.Popen([sys.executable, "-m", "cosim.log.process"], stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, env=env, start_new_session=True)
+        if hasattr(fcntl, "F_SETPIPE_SZ"):   # fewer waits on a child that is busy writing
+            try:
+                fcntl.fcntl(proc.stdin.fileno(), fcntl.F_SETPIPE_SZ, PIPE_BYTES)
+            except OSError:
+                pass
+        os.set_blocking(proc.stdin.fileno(), False)
+        return cls(proc)
+
+    @classmethod
+    def take(cls) -> LogProcess:
+        """The writer :func:`prestart` started, or a new one."""
+        global _pending
+        w, _pending = _pending, None
+        if w is not None and w._proc.poll() is None:
+            return w
+        if w is not None:
+            w.close()
+        return cls.start()
+
+    # -- opening -----------------------------------------------------------------------------------
+    def open(self, signals, *, layout=None, path=None, spawn: bool = False, connect: str | None = None,
+             arm_fps: float = 60.0, **kw: Any) -> LogProcess:
+        """Open the log (the arguments of :class:`~cosim.log.stream.RunLog`). The signals and the
+        layout are checked here; with ``spawn`` or ``connect`` this waits until the child has
+        reached the viewer (a viewer that does not answer is refused, :class:`UserError`)."""
+        from ..errors import UserError
+        from .arm import ArmPoses, camera, check_fk
+        from .spec import Arm, Layout, plan
+
+        layout = layout or Layout()
+        p = plan(list(signals), layout)   # a bad layout is refused here, before the run
+        self.width = p.width
+        self.path = Path(path) if path is not None else None
+        self.enabled = bool(path is not None or spawn or connect)
+        arm_view = None
+        if p.arm_q is not None and layout.arm.fk is not None:
+            base, reach, pts = check_fk(layout.arm, p.arm_q.stop - p.arm_q.start)
+            arm_view = (camera(base, reach, pts), reach)
+            if not arm_fps > 0:
+                raise UserError(f"arm_fps must be > 0, got {arm_fps}")
+            self._poses = ArmPoses(p, layout.arm, reach, float(arm_fps),
+                                   lambda t, text: self.event(t, text, "WARN"))
+            layout = Layout(layout.tracks, layout.effort, layout.estimates, layout.panels,
+                            Arm(layout.arm.q, None, None, layout.arm.desired))
+        args = dict(kw, signals=list(signals), layout=layout, arm_view=arm_view, arm_fps=arm_fps,
+                    path=None if path is None else str(path), spawn=spawn, connect=connect)
+        self._opened = True
+        self._send(b"o", pickle.dumps(args, protocol=5))
+        if spawn or connect:
+            self._ready()
+        return self
+
+    def _ready(self) -> None:
+        """Wait for the child's ``ready`` (it imports rerun, then reaches the viewer)."""
+        deadline = time.monotonic() + STALL_S
+        while b"\n" not in self._answer:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                self._kill()
+                raise self._failure("the log writer did not open the log within "
+                                    f"{STALL_S:.0f} s")
+            r, _, _ = select.select([self._proc.stdout], [], [], min(left, 1.0))
+            if r:
+                data = os.read(self._proc.stdout.fileno(), 65536)
+                if not data:
+                    break
+                self._answer += data
+        if not self._answer.startswith(b"ready\n"):
+            raise self._failure()
+
+    # -- the sink ------------------------------------------------------------------------------------
+    def write(self, t, data) -> None:
+        """Send a chunk: ``t`` (N,), ``data`` (N, width) with columns in signal order (the sink
+        protocol of the master's recorder; the arrays may be reused once this returns)."""
+        if not self.enabled:
+            return
+        import numpy as np
+
+        from ..errors import CosimError
+        if self._closed:
+            raise CosimError(f"run log '{self.path}' is closed")
+        t = np.ascontiguousarray(t, dtype=float).reshape(-1)
+        n = t.size
+        if not n:
+            return
+        d = np.asarray(data, dtype=float)
+        if d.ndim != 2 or d.shape[0] != n or d.shape[1] < self.width:
+            raise CosimError(f"run log: write() expects data of shape ({n}, {self.width}), got {d.shape}")
+        d = np.ascontiguousarray(d[:, :self.width])
+        self._send(b"w", _CHUNK.pack(n, self.width), memoryview(t).cast("B"), memoryview(d).cast("B"))
+        self.t_last = float(t[-1])
+        if self._poses is not None and (poses := self._poses.poses(t, d)) is not None:
+            self._send(b"a", pickle.dumps(poses, protocol=5))
+
+    def event(self, t: float, text: str, level: str = "INFO") -> None:
+        """Log a text entry to ``/events`` at simulated time ``t``."""
+        if self.enabled and not self._closed:
+            self._send(b"e", pickle.dumps((float(t), str(text), str(level)), protocol=5))
+
+    def close(self, status: str | None = None) -> None:
+        """Close the log (``status`` as for :meth:`RunLog.close <cosim.log.stream.RunLog.close>`)
+        and wait until the child has closed the file. Never raises (it runs on every error
+        path): a failure of the child is kept in :attr:`error`. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        if not self._opened:      # never opened: the child ends at the end of its input
+            self._end_input()
+            return
+        try:
+            if self._poses is not None and (last := self._poses.last()) is not None:
+                self._send(b"a", pickle.dumps(last, protocol=5))
+            self._send(b"c", pickle.dumps(status, protocol=5))
+        except Exception as exc:  # noqa: BLE001 - the child failed: kept for the caller
+            self.error = exc
+        self._end_input()
+        try:
+            self._proc.wait(timeout=CLOSE_S)
+        except subprocess.TimeoutExpired:
+            self._kill()
+            self.error = self.error or self._failure(f"the log writer did not close the file within "
+                                                     f"{CLOSE_S:.0f} s")
+            return
+        if self.error is None and self._proc.returncode != 0:
+            self.error = self._failure()
+
+    # -- internals -----------------------------------------------------------------------------------
+    def _send(self, kind: bytes, *parts: Any) -> None:
+        size = sum(len(p) for p in parts)
+        for p in (_HEAD.pack(kind, size), *parts):
+            self._write_all(memoryview(p))
+
+    def _write_all(self, view: memoryview) -> None:
+        waited = None
+        while view:
+            try:
+                k = os.write(self._fd, view)
+                view = view[k:]
+                waited = None
+                continue
+            except BlockingIOError:
+                pass
+            except (BrokenPipeError, ValueError, OSError):
+                raise self._failure() from None
+            if waited is None:
+                waited = time.monotonic()
+            _, w, _ = select.select([], [self._fd], [], 1.0)
+            if not w:
+                if self._proc.poll() is not None:
+                    raise self._failure()
+                if time.monotonic() - waited > STALL_S:
+                    self._kill()
+                    raise self._failure(f"the log writer read nothing for {STALL_S:.0f} s")
+
+    def _end_input(self) -> None:
+        try:
+            self._proc.stdin.close()
+        except OSError:
+            pass
+
+    def _kill(self) -> None:
+        try:
+            self._proc.kill()
+            self._proc.wait(timeout=5)
+        except (OSError, subprocess.TimeoutExpired):
+            pass
+
+    def _failure(self, what: str | None = None) -> Exception:
+        """The error the parent raises: the child's own message if it gave one."""
+        from ..errors import CosimError, UserError
+
+        if what is None:
+            try:
+                self._proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                pass
+            self._answer += _read_all(self._proc.stdout)
+            lines = self._answer.decode(errors="replace").splitlines()
+            msg = next((ln for ln in lines if ln.startswith(("user: ", "error: "))), None)
+            if msg is not None and msg.startswith("user: "):
+                self._closed = True
+                return UserError(msg[6:])
+            code = self._proc.returncode
+            what = msg[7:] if msg else ("the log writer process ended "
+                                        + (f"by signal {-code}" if code is not None and code < 0
+                                           else f"with exit code {code}"))
+        self._closed = True
+        where = f"run log {self.path}" if self.path is not None else "run log"
+        return CosimError(f"{where}: {what}")
+
+
+def _read_all(f) -> bytes:
+    if f is None:
+        return b""
+    out = b""
+    try:
+        os.set_blocking(f.fileno(), False)
+        while chunk := os.read(f.fileno(), 65536):
+            out += chunk
+    except (BlockingIOError, OSError, ValueError):
+        pass
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# The child
+
+
+def _child() -> None:
+    import queue
+    import signal
+    import threading
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the run's process stops and closes the log
+    answer = os.fdopen(os.dup(1), "w", buffering=1)
+    sys.stdout = sys.stderr                        # whatever else prints goes to the terminal
+    inbox: queue.Queue = queue.Queue(maxsize=QUEUE)
+    opened = threading.Event()
+
+    def reader() -> None:
+        f = os.fdopen(0, "rb", buffering=PIPE_BYTES)
+        while True:
+            head = f.read(_HEAD.size)
+            if len(head) < _HEAD.size:
+                break
+            kind, size = _HEAD.unpack(head)
+            payload = f.read(size)
+            if len(payload) < size:
+                break
+            if kind == b"o":
+                opened.set()
+            inbox.put((kind, payload))
+        if not opened.is_set():
+            os._exit(0)       # never opened (a run without log, refused input): nothing to write
+        inbox.put((None, b""))
+
+    threading.Thread(target=reader, name="cosim-log-reader", daemon=True).start()
+
+    # while the run's process builds the scenario: rerun, its blueprint and our log
+    import numpy as np
+
+    from ..errors import UserError
+    from .stream import RunLog, _rr
+    _rr()
+    import rerun.blueprint  # noqa: F401 - the layout needs it, at once when the log opens
+
+    log = None
+    code = 0
+    try:
+        while True:
+            kind, payload = inbox.get()
+            if kind == b"w":
+                n, w = _CHUNK.unpack_from(payload)
+                t = np.frombuffer(payload, float, n, _CHUNK.size)
+                data = np.frombuffer(payload, float, n * w, _CHUNK.size + 8 * n).reshape(n, w)
+                log.write(t, data)
+            elif kind == b"a":
+                log.draw(pickle.loads(payload))
+            elif kind == b"e":
+                log.event(*pickle.loads(payload))
+            elif kind == b"o":
+                log = RunLog(**pickle.loads(payload))
+                answer.write("ready\n")
+            elif kind == b"c":
+                log.close(pickle.loads(payload))
+                break
+            else:  # the run's process ended without closing the log
+                if log is not None:
+                    t = log.t_last
+                    log.close("the run's process ended without closing the log"
+                              + (f" (last row at t = {t:.6g} s)" if t == t else ""))
+                break
+    except BaseException as exc:  # noqa: BLE001 - told to the run's process, then the file is closed
+        code = 2 if isinstance(exc, UserError) else 1
+        text = " ".join(str(exc).split()) or type(exc).__name__
+        answer.write(f"{'user' if code == 2 else 'error'}: {text}\n")
+        if log is not None:
+            try:
+                log.close(f"the log writer failed: {text}")
+            except BaseException:  # noqa: BLE001 - the first failure is what counts
+                pass
+    answer.flush()
+    sys.stderr.flush()
+    os._exit(code)   # the file is closed; no interpreter teardown (rerun, pyarrow: 0.1 s)
+
+
+if __name__ == "__main__":
+    _child()
