@@ -185,6 +185,8 @@ class LogProcess:
         import numpy as np
 
         from ..errors import CosimError
+        if self.error is not None:    # the writer failed: every later write says why
+            raise self.error
         if self._closed:
             raise CosimError(f"run log '{self.path}' is closed")
         t = np.ascontiguousarray(t, dtype=float).reshape(-1)
@@ -202,6 +204,8 @@ class LogProcess:
 
     def event(self, t: float, text: str, level: str = "INFO") -> None:
         """Log a text entry to ``/events`` at simulated time ``t``."""
+        if self.error is not None:
+            raise self.error
         if self.enabled and not self._closed:
             self._send(b"e", pickle.dumps((float(t), str(text), str(level)), protocol=5))
 
@@ -219,8 +223,8 @@ class LogProcess:
             if self._poses is not None and (last := self._poses.last()) is not None:
                 self._send(b"a", pickle.dumps(last, protocol=5))
             self._send(b"c", pickle.dumps(status, protocol=5))
-        except Exception as exc:  # noqa: BLE001 - the child failed: kept for the caller
-            self.error = exc
+        except Exception:  # noqa: BLE001 - the child failed: kept in self.error for the caller
+            pass
         self._end_input()
         try:
             self._proc.wait(timeout=CLOSE_S)
@@ -287,14 +291,16 @@ class LogProcess:
             msg = next((ln for ln in lines if ln.startswith(("user: ", "error: "))), None)
             if msg is not None and msg.startswith("user: "):
                 self._closed = True
-                return UserError(msg[6:])
+                self.error = UserError(msg[6:])
+                return self.error
             code = self._proc.returncode
             what = msg[7:] if msg else ("the log writer process ended "
                                         + (f"by signal {-code}" if code is not None and code < 0
                                            else f"with exit code {code}"))
         self._closed = True
         where = f"run log {self.path}" if self.path is not None else "run log"
-        return CosimError(f"{where}: {what}")
+        self.error = CosimError(what if what.startswith(where) else f"{where}: {what}")
+        return self.error
 
 
 def _read_all(f) -> bytes:
@@ -320,8 +326,14 @@ def _child() -> None:
     import threading
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the run's process stops and closes the log
-    answer = os.fdopen(os.dup(1), "w", buffering=1)
+    answer_fd = os.dup(1)
     sys.stdout = sys.stderr                        # whatever else prints goes to the terminal
+
+    def answer(line: str) -> None:
+        try:
+            os.write(answer_fd, line.encode() + b"\n")
+        except OSError:   # the run's process is gone (killed): the file still gets closed
+            pass
     inbox: queue.Queue = queue.Queue(maxsize=QUEUE)
     opened = threading.Event()
 
@@ -368,7 +380,7 @@ def _child() -> None:
                 log.event(*pickle.loads(payload))
             elif kind == b"o":
                 log = RunLog(**pickle.loads(payload))
-                answer.write("ready\n")
+                answer("ready")
             elif kind == b"c":
                 log.close(pickle.loads(payload))
                 break
@@ -381,14 +393,16 @@ def _child() -> None:
     except BaseException as exc:  # noqa: BLE001 - told to the run's process, then the file is closed
         code = 2 if isinstance(exc, UserError) else 1
         text = " ".join(str(exc).split()) or type(exc).__name__
-        answer.write(f"{'user' if code == 2 else 'error'}: {text}\n")
+        answer(f"{'user' if code == 2 else 'error'}: {text}")
         if log is not None:
             try:
                 log.close(f"the log writer failed: {text}")
             except BaseException:  # noqa: BLE001 - the first failure is what counts
                 pass
-    answer.flush()
-    sys.stderr.flush()
+    try:
+        sys.stderr.flush()
+    except OSError:
+        pass
     os._exit(code)   # the file is closed; no interpreter teardown (rerun, pyarrow: 0.1 s)
 
 

@@ -435,7 +435,11 @@ class RunLog:
         """Wait until what was sent reached the sinks (bounded; a stalled viewer stops the waits)."""
         try:
             self.rec.flush(timeout_sec=self._flush_timeout)
-        except Exception as exc:  # noqa: BLE001 - a slow sink must not stop the run
+        except Exception as exc:  # noqa: BLE001 - a slow viewer must not stop the run
+            # a file that cannot be written (disk full, a size limit) must: rerun's file writer
+            # stops and says so (its error line names the OS error), every later row would be lost
+            if self.path is not None and "file" in str(exc).lower():
+                raise CosimError(f"run log {self.path}: writing the file failed ({exc})") from None
             if self._flush_timeout > 0:
                 import warnings
 

@@ -1,0 +1,158 @@
+"""cosim.log.process: the run's log written by a child process (the writer), as ``cosim run``
+does. Compared with the in-process RunLog on the same rows (the reference); the writer's
+failures (disk full, a writer that stops reading, a writer killed mid-run) end the parent's
+writes with an error naming the file, never a hang; a parent killed mid-run leaves a file that
+the writer closed, which ``rerun rrd verify`` accepts as it is."""
+
+from __future__ import annotations
+
+import os
+import resource
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rr = pytest.importorskip("rerun")
+
+from cosim.errors import CosimError  # noqa: E402
+from cosim.log import RunLog, read_scalars  # noqa: E402
+from cosim.log import process  # noqa: E402
+from cosim.log.process import LogProcess  # noqa: E402
+
+from test_log import LAYOUT, SIGNALS, chunks, cli, column, expected  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(autouse=True)
+def _no_analytics(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("CI", os.environ.get("CI", "1"))
+
+
+def verify(path: Path) -> None:
+    v = cli("rrd", "verify", str(path))
+    assert v.returncode == 0, v.stdout + v.stderr
+
+
+def content(path: Path) -> dict[str, int]:
+    """Rows per (entity, static) of a file, the recording's own properties left out."""
+    out: dict[str, int] = {}
+    for c in chunks(path):
+        if c.entity_path.startswith("/__properties"):
+            continue
+        key = f"{c.entity_path} {'static' if c.is_static else ''}"
+        out[key] = out.get(key, 0) + c.to_record_batch().num_rows
+    return out
+
+
+def test_the_writer_process_writes_what_the_in_process_log_writes(tmp_path: Path) -> None:
+    t, data = expected(230)
+    kw = dict(layout=LAYOUT, recording_name="same", chunk_rows=100, t_span=2.3,
+              metadata={"gain": 2.0}, scenario_text="x = 1\n", scenario_file="s.toml")
+    with RunLog(SIGNALS, path=tmp_path / "ref.rrd", **kw) as ref:
+        for a in range(0, 230, 100):
+            ref.write(t[a:a + 100], data[a:a + 100])
+        ref.event(1.0, "halfway", "WARN")
+    log = LogProcess.start().open(SIGNALS, path=tmp_path / "child.rrd", **kw)
+    for a in range(0, 230, 100):
+        log.write(t[a:a + 100], data[a:a + 100].copy())
+        data[a:a + 100] = np.nan      # the recorder reuses its buffer once write() returns
+    log.event(1.0, "halfway", "WARN")
+    log.close()
+    assert log.error is None and log.t_last == t[-1]
+    verify(tmp_path / "child.rrd")
+    got, want = content(tmp_path / "child.rrd"), content(tmp_path / "ref.rrd")
+    assert got == want and "/world/arm " in got and "/world/arm_d " in got
+    for entity in ("/robot/q/1", "/controller/theta_hat/4", "/tracking/q/2", "/controller/theta_hat/true/1"):
+        for a, b in zip(read_scalars(tmp_path / "child.rrd", entity), read_scalars(tmp_path / "ref.rrd", entity)):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_a_log_that_cannot_be_written_is_an_error_naming_the_file() -> None:
+    """/dev/full: the writer's first write fails with ENOSPC; the parent learns it at a write
+    (the pipe is closed) or at the close, with the file and the reason."""
+    log = LogProcess.start().open(SIGNALS, layout=LAYOUT, path="/dev/full")
+    t, data = expected(100)
+    deadline = time.monotonic() + 30
+    with pytest.raises(CosimError) as info:
+        while time.monotonic() < deadline:
+            log.write(t, data)
+            time.sleep(0.05)
+    log.close()
+    assert "run log /dev/full" in str(info.value) and "No space left on device" in str(info.value)
+
+
+def test_a_writer_that_stops_reading_stops_the_parent_with_an_error_not_a_hang(tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr(process, "STALL_S", 1.0)
+    log = LogProcess.start().open(SIGNALS, layout=LAYOUT, path=tmp_path / "stopped.rrd")
+    os.kill(log._proc.pid, signal.SIGSTOP)
+    t, data = np.arange(5000) * 1e-3, np.zeros((5000, 11))
+    t0 = time.monotonic()
+    with pytest.raises(CosimError, match="the log writer read nothing for 1 s"):
+        for _ in range(100):      # 44 MB: far beyond the pipe's buffer
+            log.write(t, data)
+    assert time.monotonic() - t0 < 15
+    log.close()
+    assert log._proc.poll() is not None   # killed, not left behind
+
+
+DRIVER = """
+import os, signal, sys
+import numpy as np
+sys.path.insert(0, sys.argv[2])
+from test_log import LAYOUT, SIGNALS, expected
+from cosim.log.process import LogProcess
+log = LogProcess.start().open(SIGNALS, layout=LAYOUT, path=sys.argv[1])
+t, data = expected(300)
+for a in range(0, 300, 100):
+    log.write(t[a:a + 100], data[a:a + 100])
+print(log._proc.pid, flush=True)
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_a_run_killed_midway_leaves_a_log_the_writer_closed(tmp_path: Path) -> None:
+    """kill -9 of the run's process: the writer writes every row it received and closes the
+    file with its footer (no `rerun rrd migrate` needed) and an event saying so."""
+    f = tmp_path / "killed.rrd"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "tests"),
+                                                       os.environ.get("PYTHONPATH", "")]))
+    p = subprocess.run([sys.executable, "-c", DRIVER, str(f), str(ROOT / "tests")], capture_output=True,
+                       text=True, env=env, timeout=60)
+    assert p.returncode == -9, p.stderr
+    pid = int(p.stdout.split()[0])
+    deadline = time.monotonic() + 30
+    while Path(f"/proc/{pid}").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    verify(f)
+    t, _ = read_scalars(f, "/robot/q/1")
+    assert t.size == 300
+    texts = [x for c in chunks(f) if c.entity_path == "/events" for x in column(c, "TextLog:text")]
+    assert any("ended without closing the log" in str(x) for x in texts), texts
+
+
+def _small_files() -> None:
+    resource.setrlimit(resource.RLIMIT_FSIZE, (1_000_000, 1_000_000))
+
+
+def test_cosim_run_whose_log_cannot_grow_fails_with_an_error_naming_the_log(tmp_path: Path) -> None:
+    """The writer's file stops growing midway (a file size limit of 1 MB, EFBIG; the default
+    scenario's log is about 5 MB): `cosim run` ends with exit 1 and an error line naming the
+    .rrd, no hang."""
+    scen = ROOT / "scenarios" / "slotine_li_2link.toml"
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(scen), "--no-log", "-q", "--t-end", "0.01"],
+                   env=env, check=True, capture_output=True, timeout=120)   # FMU built outside the limit
+    p = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(scen), "--out", str(tmp_path), "-q"],
+                       capture_output=True, text=True, env=env, preexec_fn=_small_files, timeout=120)
+    assert p.returncode == 1, p.stdout + p.stderr
+    line = next(ln for ln in p.stderr.splitlines() if ln.startswith("error:"))
+    f = next(tmp_path.glob("*.rrd"))
+    assert line.startswith(f"error: run log {f}: writing the file failed"), p.stderr
+    assert "File too large" in p.stderr    # rerun's own line, with the OS error
+    assert "Traceback" not in p.stderr
