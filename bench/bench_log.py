@@ -4,7 +4,10 @@
 
 Logs a synthetic Slotine-Li 2-link run (q, dq, q_d, dq_d, tau, theta_hat, r, V: 21 scalar
 components) and prints microseconds per step for: the loop alone, append only (disabled log),
-append + send to an .rrd file. With --rss-hours H it also logs H simulated hours at 1 kHz and
+append + send to an .rrd file, write() of whole chunks (the master's recorder), and the same
+chunks handed to the log's writer process (cosim.log.process, as ``cosim run`` does: what the
+run's own process pays, in CPU time of this process: the pipe and the arm's poses; the writer
+sends on the other core). With --rss-hours H it also logs H simulated hours at 1 kHz and
 prints the resident memory as it goes (it must stay flat).
 """
 
@@ -24,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("CI", "1")   # Rerun's analytics are off when CI is set (no RERUN_ANALYTICS in 0.41)
 
 from cosim.log import Arm, Estimate, Layout, RunLog, Signal, Track  # noqa: E402
+from cosim.log.process import LogProcess  # noqa: E402
 
 L1, L2 = 1.0, 1.2
 
@@ -134,6 +138,15 @@ def main() -> None:
     t_write = (time.perf_counter() - t0) / n * 1e6
     log.close()
     print(f"write() of 2000-row chunks           {t_write:6.2f} us/step")
+    wlog = LogProcess.start().open(SIGNALS, layout=LAYOUT, path=a.out)
+    c0, t0 = time.process_time(), time.perf_counter()
+    for k in range(0, n, 2000):
+        wlog.write(t[k:k + 2000], data[k:k + 2000])
+    c_proc, t_proc = (time.process_time() - c0) / n * 1e6, (time.perf_counter() - t0) / n * 1e6
+    t0 = time.perf_counter()
+    wlog.close()
+    print(f"the same to the writer process       {c_proc:6.2f} us/step CPU here ({t_proc:.2f} wall, "
+          f"close {(time.perf_counter() - t0) * 1e3:.0f} ms)")
     log2 = RunLog(SIGNALS, path=a.out, chunk_rows=2000)      # no layout: no derived entities, no arm
     t_plain = loop(log2)
     log2.close()

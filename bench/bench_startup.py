@@ -6,8 +6,17 @@
 (a) `cosim run SCENARIO` in a fresh process, end to end (process start to exit), minus the
     simulation wall time the run itself reports ("simulated 10 s in X s wall": the master's loop,
     including starting the blocks). Target (issue 6): <= 0.6 s beyond the simulation, with logging.
-    The floors next to it: `python -c pass`, `import numpy` and `import rerun` alone, each in a
-    fresh process: no run can start faster than the interpreter plus the rerun import it needs.
+    The run's process does not import rerun: its log is written by a child process
+    (cosim.log.process), started first thing, which imports rerun on the other core while the
+    run is built and simulated, and which the run waits for at its end (the file closed). So the
+    floors next to it, each a fresh process: `python -c pass`, `import numpy`, `import rerun`,
+    the writer's imports (`import cosim.log.stream, rerun.blueprint`: the writer cannot take a
+    chunk sooner), and the same run with --no-log (the run's own process: scenario, FMU, imports,
+    summary). Beyond the simulation a logged run costs about the larger of the --no-log run's
+    share and the writer's imports, plus the writer's last chunk and close, on two idle cores;
+    on a loaded machine the two processes share a core and the figures approach their sum.
+    CPU time (user + system of the run and its writer, from the rusage of the waited-for
+    processes) and the load average are printed beside the medians to tell load from cost.
 (b) `python -X importtime` of one such run: the modules that cost most, cumulative, top level
     first, and whether scipy, control, tqdm or pandas were imported at all (they should not be).
 
@@ -24,6 +33,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import resource
 import statistics
 import subprocess
 import sys
@@ -51,18 +61,27 @@ def _env() -> dict[str, str]:
     return env
 
 
-def run_once(scenario: Path, out: Path, extra: list[str] = ()) -> tuple[float, float, str]:
-    """(end-to-end wall, reported simulation wall, stderr) of one `cosim run` in a new process."""
-    cmd = [sys.executable, *extra, "-m", "cosim.cli", "run", str(scenario), "--out", str(out), "-q"]
+def _cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def run_once(scenario: Path, out: Path, extra: list[str] = (), flags: list[str] = ()
+             ) -> tuple[float, float, str, float]:
+    """(end-to-end wall, reported simulation wall, stderr, CPU time of the process and its
+    children) of one `cosim run` in a new process."""
+    cmd = [sys.executable, *extra, "-m", "cosim.cli", "run", str(scenario), "--out", str(out), "-q", *flags]
+    c0 = _cpu()
     t0 = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True, env=_env())
     wall = time.perf_counter() - t0
+    cpu = _cpu() - c0
     if p.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed ({p.returncode}):\n{p.stderr}")
     m = SIM.search(p.stdout)
     if not m:
         raise SystemExit(f"no 'simulated ... s wall' line in the output:\n{p.stdout}")
-    return wall, float(m.group(1)), p.stderr
+    return wall, float(m.group(1)), p.stderr, cpu
 
 
 def floor(code: str) -> float:
@@ -111,37 +130,46 @@ def main() -> None:
     BYTECODE = not a.no_bytecode
     scn = Path(a.scenario)
 
-    floors = {"pass": [], "import numpy": [], "import rerun": []}
-    rows = []
+    writer = "import cosim.log.stream, rerun.blueprint"
+    floors = {"pass": [], "import numpy": [], "import rerun": [], writer: []}
+    rows, bare = [], []
+    load = []
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         run_once(scn, out)  # build the FMU on first use, warm the page cache
         for code in floors:
             floor(code)
         for _ in range(a.runs):  # interleaved, so that a change of the machine's load hits all alike
+            load.append(os.getloadavg()[0])
             rows.append(run_once(scn, out))
+            bare.append(run_once(scn, out, flags=["--no-log"]))
             for code, ts in floors.items():
                 ts.append(floor(code))
-        _, _, err = run_once(scn, out, ["-X", "importtime"])
+        _, _, err, _ = run_once(scn, out, ["-X", "importtime"])
     med = {code: statistics.median(ts) for code, ts in floors.items()}
-    walls = [w for w, _, _ in rows]
-    sims = [s for _, s, _ in rows]
-    beyond = [w - s for w, s, _ in rows]
+    walls = [r[0] for r in rows]
+    sims = [r[1] for r in rows]
+    beyond = [r[0] - r[1] for r in rows]
+    beyond_bare = [r[0] - r[1] for r in bare]
     b = statistics.median(beyond)
     print(f"(a) `cosim run {scn.name}` with logging, {a.runs} runs in fresh processes (medians), "
-          f"{'bytecode cached' if BYTECODE else 'no bytecode cache (sources compiled at each start)'}")
-    print(f"    end to end                        {statistics.median(walls):6.3f} s")
+          f"{'bytecode cached' if BYTECODE else 'no bytecode cache (sources compiled at each start)'}; "
+          f"load average {statistics.median(load):.1f} on {os.cpu_count()} cores")
+    print(f"    end to end                        {statistics.median(walls):6.3f} s   "
+          f"CPU {statistics.median(r[3] for r in rows):.3f} s (run + writer)")
     print(f"    simulation (reported by the run)  {statistics.median(sims):6.3f} s")
     print(f"    beyond the simulation             {b:6.3f} s  (min {min(beyond):.3f}, max {max(beyond):.3f})"
           f"   target <= 0.6 s: {'met' if b <= 0.6 else 'NOT met'}")
+    print(f"    the same run with --no-log: beyond the simulation {statistics.median(beyond_bare):.3f} s "
+          f"(min {min(beyond_bare):.3f}), CPU {statistics.median(r[3] for r in bare):.3f} s")
     print(f"    floors, each a fresh process:     python -c pass {med['pass']:.3f} s, import numpy "
-          f"{med['import numpy']:.3f} s, import rerun {med['import rerun']:.3f} s")
-    print(f"    beyond the simulation and the `import rerun` floor: {b - med['import rerun']:6.3f} s "
-          f"(scenario, FMU, log set-up and close, our imports)")
+          f"{med['import numpy']:.3f} s, import rerun {med['import rerun']:.3f} s, "
+          f"the writer's imports {med[writer]:.3f} s")
 
     imp = importtime(err)
     total = sum(c for c, d, _ in imp if d == 0)
-    print(f"\n(b) -X importtime of one run: {total / 1e3:.0f} ms of imports in all; top level, cumulative")
+    print(f"\n(b) -X importtime of one run (its own process; the writer is not traced): {total / 1e3:.0f} ms "
+          "of imports in all; top level, cumulative")
     top = sorted((r for r in imp if r[1] == 0), reverse=True)[: a.top]
     for cum, _, name in top:
         print(f"    {cum / 1e3:8.1f} ms  {name}")

@@ -156,3 +156,24 @@ def test_cosim_run_whose_log_cannot_grow_fails_with_an_error_naming_the_log(tmp_
     assert line.startswith(f"error: run log {f}: writing the file failed"), p.stderr
     assert "File too large" in p.stderr    # rerun's own line, with the OS error
     assert "Traceback" not in p.stderr
+
+
+def test_a_run_streams_to_a_viewer_through_its_writer(tmp_path: Path) -> None:
+    """connect=URL: the writer reaches the viewer (here a gRPC server hosted in this process)
+    before the run starts, and streams to it beside the file."""
+    import socket
+
+    import cosim
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = rr.RecordingStream("test_viewer_stand_in")
+    url = server.serve_grpc(grpc_port=port)
+    try:
+        res = cosim.run(ROOT / "scenarios" / "slotine_li_2link.toml", t_end=0.2, out_dir=tmp_path,
+                        connect=url, keep=False)
+    finally:
+        server.disconnect()
+    assert res.ok and read_scalars(res.rrd, "/robot/q/1")[0].size == 201
+    verify(res.rrd)
