@@ -165,6 +165,9 @@ def cmd_run(a) -> int:
     finally:
         if bar is not None:
             bar.close()
+        if not a.no_log:   # refused input: the writer started above was not used
+            from .log import process
+            process.discard_pending()
     _summary(res, sys.stdout)
     if res.status in ("diverged", "halted"):
         return EXIT_RUN if a.strict else EXIT_OK

@@ -43,6 +43,7 @@ starts the writer before it imports numpy.
 
 from __future__ import annotations
 
+import atexit
 import fcntl
 import os
 import pickle
@@ -68,11 +69,10 @@ def prestart() -> None:
     """Start a writer now (the CLI's first step), for :meth:`LogProcess.take` to use."""
     global _pending
     if _pending is None:
-        import atexit
         _pending = LogProcess.start()
-        atexit.register(discard_pending)
 
 
+@atexit.register
 def discard_pending() -> None:
     """End a started writer nobody will use (a run without log, or refused input)."""
     global _pending
@@ -161,7 +161,8 @@ class LogProcess:
     def _ready(self) -> None:
         """Wait for the child's ``ready`` (it imports rerun, then reaches the viewer)."""
         deadline = time.monotonic() + STALL_S
-        while b"\n" not in self._answer:
+        while not any(ln == b"ready" or ln.startswith((b"user: ", b"error: "))
+                      for ln in self._answer.split(b"\n")[:-1]):
             left = deadline - time.monotonic()
             if left <= 0:
                 self._kill()
@@ -173,7 +174,7 @@ class LogProcess:
                 if not data:
                     break
                 self._answer += data
-        if not self._answer.startswith(b"ready\n"):
+        if b"ready" not in self._answer.split(b"\n"):
             raise self._failure()
 
     # -- the sink ------------------------------------------------------------------------------------
@@ -326,8 +327,14 @@ def _child() -> None:
     import threading
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the run's process stops and closes the log
-    answer_fd = os.dup(1)
-    sys.stdout = sys.stderr                        # whatever else prints goes to the terminal
+    # the pipes on private descriptors, which a spawned viewer does not inherit; what else
+    # writes to stdout (the viewer, a library) goes to stderr, the terminal
+    data_fd, answer_fd = os.dup(0), os.dup(1)
+    null = os.open(os.devnull, os.O_RDONLY)
+    os.dup2(null, 0)
+    os.close(null)
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
 
     def answer(line: str) -> None:
         try:
@@ -338,7 +345,7 @@ def _child() -> None:
     opened = threading.Event()
 
     def reader() -> None:
-        f = os.fdopen(0, "rb", buffering=PIPE_BYTES)
+        f = os.fdopen(data_fd, "rb", buffering=PIPE_BYTES)
         while True:
             head = f.read(_HEAD.size)
             if len(head) < _HEAD.size:
@@ -356,17 +363,17 @@ def _child() -> None:
 
     threading.Thread(target=reader, name="cosim-log-reader", daemon=True).start()
 
-    # while the run's process builds the scenario: rerun, its blueprint and our log
-    import numpy as np
-
     from ..errors import UserError
-    from .stream import RunLog, _rr
-    _rr()
-    import rerun.blueprint  # noqa: F401 - the layout needs it, at once when the log opens
-
     log = None
     code = 0
     try:
+        # while the run's process builds the scenario: rerun, its blueprint and our log
+        import numpy as np
+
+        from .stream import RunLog, _rr
+        _rr()
+        import rerun.blueprint  # noqa: F401 - the layout needs it, at once when the log opens
+
         while True:
             kind, payload = inbox.get()
             if kind == b"w":
