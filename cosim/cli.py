@@ -132,8 +132,8 @@ def _monitor_summary(mons: dict, w) -> None:
 
 
 def cmd_run(a) -> int:
-    if not a.no_log:  # first: the log's writer process imports rerun while this one starts
-        from .log import process
+    if not a.no_log and "rerun" not in sys.modules:
+        from .log import process   # first: the log's writer imports rerun while this one starts
         process.prestart()
     from . import runner
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -67,9 +68,8 @@ def _build(scn: Scenario, isolate: bool) -> Built:
 def open_log(built: Built, rrd: Path | None, *, spawn: bool = False, connect: str | None = None,
              writer=None):
     """The Rerun log of a run: every output port, and the layout the scenario declares, written
-    by ``writer`` (a started :class:`~cosim.log.process.LogProcess`; default: a new one), so that
-    this process never imports rerun."""
-    from .log.process import LogProcess
+    by ``writer`` (a started :class:`~cosim.log.process.LogProcess`), so that this process never
+    imports rerun; or, without one, in this process (:class:`~cosim.log.stream.RunLog`)."""
     from .log.spec import Arm, Estimate, Layout, Panel, Signal, Track
 
     scn, sh = built.scenario, built.shows
@@ -83,10 +83,13 @@ def open_log(built: Built, rrd: Path | None, *, spawn: bool = False, connect: st
                     panels=[Panel(p.name, p.signals) for p in sh.panels], arm=arm)
     meta = {"scenario": scn.name, "file": scn.file, "t_end": scn.t_end, "step": scn.step,
             "blocks": {s.name: s.ref for s in scn.components}}
-    writer = writer if writer is not None else LogProcess.start()
-    return writer.open(signals, layout=layout, path=rrd, spawn=spawn, connect=connect,
-                       recording_name=scn.name, chunk_rows=chunk_rows(scn), metadata=meta,
-                       scenario_text=scn.text, scenario_file=scn.file, t_span=scn.t_end - scn.t_start)
+    if writer is not None:
+        make = writer.open
+    else:
+        from .log.stream import RunLog as make
+    return make(signals, layout=layout, path=rrd, spawn=spawn, connect=connect,
+                recording_name=scn.name, chunk_rows=chunk_rows(scn), metadata=meta,
+                scenario_text=scn.text, scenario_file=scn.file, t_span=scn.t_end - scn.t_start)
 
 
 def describe_block(b: Block) -> str:
@@ -206,8 +209,11 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
         check_spawn()
     guard.scratch_dir()  # made now, so that the folders of killed runs are removed at this start
     from .log import process
-    # the log's writer process imports rerun while this one builds and simulates the run
-    writer = process.LogProcess.take() if do_log or spawn or connect else None
+    # The log's writer process imports rerun while this one builds and simulates the run. A
+    # process that has rerun already (a notebook, a sweep's run forked from one) logs itself:
+    # a writer would import it a second time.
+    logged = do_log or spawn or connect
+    writer = process.LogProcess.take() if logged and "rerun" not in sys.modules else None
     process.discard_pending()
     try:
         with guard.signals():
@@ -300,7 +306,7 @@ def _run(scn: Scenario, *, out, rrd, do_log, spawn, connect, keep, progress, on_
     if rlog is not None:
         rlog.close(stats.message if stats.status != "completed" else None)
         guard.note_log(None)
-        if rlog.error is not None:  # the writer failed (disk full): the run did, for its log
+        if getattr(rlog, "error", None) is not None:  # the writer failed (disk full): so did the run
             raise rlog.error
     m = metrics.metrics()
     sim_time = stats.t_end - scn.t_start

@@ -1,5 +1,5 @@
 """cosim.log.process: the run's log written by a child process (the writer), as ``cosim run``
-does. Compared with the in-process RunLog on the same rows (the reference); the writer's
+does (in a process that has not imported rerun: the CLI, or the tests' fresh processes). Compared with the in-process RunLog on the same rows (the reference); the writer's
 failures (disk full, a writer that stops reading, a writer killed mid-run) end the parent's
 writes with an error naming the file, never a hang; a parent killed mid-run leaves a file that
 the writer closed, which ``rerun rrd verify`` accepts as it is."""
@@ -159,21 +159,24 @@ def test_cosim_run_whose_log_cannot_grow_fails_with_an_error_naming_the_log(tmp_
 
 
 def test_a_run_streams_to_a_viewer_through_its_writer(tmp_path: Path) -> None:
-    """connect=URL: the writer reaches the viewer (here a gRPC server hosted in this process)
-    before the run starts, and streams to it beside the file."""
+    """cosim run --connect URL (a fresh process: the writer writes the log): the writer reaches
+    the viewer (here a gRPC server hosted in this process) before the run starts, and streams
+    to it beside the file."""
     import socket
-
-    import cosim
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     server = rr.RecordingStream("test_viewer_stand_in")
     url = server.serve_grpc(grpc_port=port)
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     try:
-        res = cosim.run(ROOT / "scenarios" / "slotine_li_2link.toml", t_end=0.2, out_dir=tmp_path,
-                        connect=url, keep=False)
+        p = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(ROOT / "scenarios" / "slotine_li_2link.toml"),
+                            "--t-end", "0.2", "--connect", url, "--out", str(tmp_path), "-q"],
+                           capture_output=True, text=True, env=env, timeout=120)
     finally:
         server.disconnect()
-    assert res.ok and read_scalars(res.rrd, "/robot/q/1")[0].size == 201
-    verify(res.rrd)
+    assert p.returncode == 0, p.stderr
+    f = next(tmp_path.glob("*.rrd"))
+    assert read_scalars(f, "/robot/q/1")[0].size == 201
+    verify(f)

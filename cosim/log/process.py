@@ -284,20 +284,23 @@ class LogProcess:
 
         if what is None:
             try:
-                self._proc.wait(timeout=5)
+                self._proc.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 pass
-            self._answer += _read_all(self._proc.stdout)
-            lines = self._answer.decode(errors="replace").splitlines()
-            msg = next((ln for ln in lines if ln.startswith(("user: ", "error: "))), None)
-            if msg is not None and msg.startswith("user: "):
-                self._closed = True
-                self.error = UserError(msg[6:])
-                return self.error
+        # the child's own message first: it says why (a timeout here may be its consequence)
+        self._answer += _read_all(self._proc.stdout)
+        lines = self._answer.decode(errors="replace").splitlines()
+        msg = next((ln for ln in lines if ln.startswith(("user: ", "error: "))), None)
+        if msg is not None and msg.startswith("user: "):
+            self._closed = True
+            self.error = UserError(msg[6:])
+            return self.error
+        if msg is not None:
+            what = msg[7:]
+        elif what is None:
             code = self._proc.returncode
-            what = msg[7:] if msg else ("the log writer process ended "
-                                        + (f"by signal {-code}" if code is not None and code < 0
-                                           else f"with exit code {code}"))
+            what = "the log writer process ended " + (f"by signal {-code}" if code is not None and code < 0
+                                                      else f"with exit code {code}")
         self._closed = True
         where = f"run log {self.path}" if self.path is not None else "run log"
         self.error = CosimError(what if what.startswith(where) else f"{where}: {what}")
@@ -401,11 +404,15 @@ def _child() -> None:
         code = 2 if isinstance(exc, UserError) else 1
         text = " ".join(str(exc).split()) or type(exc).__name__
         answer(f"{'user' if code == 2 else 'error'}: {text}")
-        if log is not None:
-            try:
-                log.close(f"the log writer failed: {text}")
-            except BaseException:  # noqa: BLE001 - the first failure is what counts
-                pass
+        if log is not None:   # closed if it can be within seconds (a broken sink may block)
+            def close() -> None:
+                try:
+                    log.close(f"the log writer failed: {text}")
+                except BaseException:  # noqa: BLE001 - the first failure is what counts
+                    pass
+            closer = threading.Thread(target=close, daemon=True)
+            closer.start()
+            closer.join(5.0)
     try:
         sys.stderr.flush()
     except OSError:

@@ -206,6 +206,7 @@ class RunLog:
         self._padded = False
         self._arm: ArmPoses | None = None
         self._flush_timeout = 30.0
+        self._viewer = bool(spawn or connect)   # a sink that may be slow without being broken
         self.rec: Any = None
         self._active = self.enabled     # append() records rows
         self._fast = False              # append() may take the one-concatenate path
@@ -434,12 +435,18 @@ class RunLog:
     def _wait(self) -> None:
         """Wait until what was sent reached the sinks (bounded; a stalled viewer stops the waits)."""
         try:
-            self.rec.flush(timeout_sec=self._flush_timeout)
+            self.rec.flush(timeout_sec=max(self._flush_timeout, 0.0))
         except Exception as exc:  # noqa: BLE001 - a slow viewer must not stop the run
             # a file that cannot be written (disk full, a size limit) must: rerun's file writer
-            # stops and says so (its error line names the OS error), every later row would be lost
-            if self.path is not None and "file" in str(exc).lower():
-                raise CosimError(f"run log {self.path}: writing the file failed ({exc})") from None
+            # stops (its error line names the OS error) and says so, or the flush times out,
+            # and every later row would be lost
+            if self.path is not None and (not self._viewer or "file" in str(exc).lower()):
+                failed, self._flush_timeout = self._flush_timeout < 0, -1.0   # no more waits
+                if not failed:   # said once; closing after it then takes no time
+                    raise CosimError(f"run log {self.path}: writing the file failed ({exc})") from None
+                return
+            if self._flush_timeout < 0:
+                return
             if self._flush_timeout > 0:
                 import warnings
 
