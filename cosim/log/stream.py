@@ -207,6 +207,7 @@ class RunLog:
         self._arm: ArmPoses | None = None
         self._flush_timeout = 30.0
         self._viewer = bool(spawn or connect)   # a sink that may be slow without being broken
+        self._broken = False                    # the file cannot be written
         self.rec: Any = None
         self._active = self.enabled     # append() records rows
         self._fast = False              # append() may take the one-concatenate path
@@ -433,20 +434,17 @@ class RunLog:
         self._t_sent = float(self._t[n - 1])
 
     def _wait(self) -> None:
-        """Wait until what was sent reached the sinks (bounded; a stalled viewer stops the waits)."""
+        """Wait until what was sent reached the sinks (bounded). A stalled viewer stops the waits;
+        a file that cannot be written (disk full, a size limit: rerun's file writer stops, its
+        error line naming the OS error, or the flush times out) is an error, raised once."""
+        if self._broken:
+            return
         try:
-            self.rec.flush(timeout_sec=max(self._flush_timeout, 0.0))
+            self.rec.flush(timeout_sec=self._flush_timeout)
         except Exception as exc:  # noqa: BLE001 - a slow viewer must not stop the run
-            # a file that cannot be written (disk full, a size limit) must: rerun's file writer
-            # stops (its error line names the OS error) and says so, or the flush times out,
-            # and every later row would be lost
             if self.path is not None and (not self._viewer or "file" in str(exc).lower()):
-                failed, self._flush_timeout = self._flush_timeout < 0, -1.0   # no more waits
-                if not failed:   # said once; closing after it then takes no time
-                    raise CosimError(f"run log {self.path}: writing the file failed ({exc})") from None
-                return
-            if self._flush_timeout < 0:
-                return
+                self._broken = True   # every later row would be lost; closing takes no time
+                raise CosimError(f"run log {self.path}: writing the file failed ({exc})") from None
             if self._flush_timeout > 0:
                 import warnings
 
