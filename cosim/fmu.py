@@ -18,6 +18,7 @@ from __future__ import annotations
 import ctypes
 import re
 from collections import defaultdict
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +26,7 @@ import numpy as np
 
 from . import fmu_archive
 from .block import Block, Port
-from .errors import FMUError, FMUFileError, ScenarioError, StepRejected
+from .errors import BuildError, FMUError, FMUFileError, ScenarioError, StepRejected
 
 _STATUS2 = {0: "fmi2OK", 1: "fmi2Warning", 2: "fmi2Discard", 3: "fmi2Error", 4: "fmi2Fatal", 5: "fmi2Pending"}
 _STATUS3 = {0: "fmi3OK", 1: "fmi3Warning", 2: "fmi3Discard", 3: "fmi3Error", 4: "fmi3Fatal"}
@@ -45,6 +46,31 @@ _API3 = {"Float64": ("Float64", ctypes.c_double), "Float32": ("Float32", ctypes.
          "Int32": ("Int32", ctypes.c_int32), "UInt32": ("UInt32", ctypes.c_uint32),
          "Int64": ("Int64", ctypes.c_int64), "UInt64": ("UInt64", ctypes.c_uint64),
          "Enumeration": ("Int64", ctypes.c_int64), "Boolean": ("Boolean", ctypes.c_bool)}
+
+
+class _StepCall(ctypes.Structure):
+    """Mirror of ``cosim_step_call`` (fmus/common/fmi_step.c)."""
+
+    _P, _N = ctypes.c_void_p, ctypes.c_size_t
+    _fields_ = [("set", _P), ("step", _P), ("get", _P), ("instance", _P), ("vr_in", _P),
+                ("n_vr_in", _N), ("n_in", _N), ("u", _P), ("vr_out", _P), ("n_vr_out", _N),
+                ("n_out", _N), ("y", _P), ("failed", ctypes.c_int), ("event", ctypes.c_bool),
+                ("terminate", ctypes.c_bool), ("early", ctypes.c_bool), ("last_t", ctypes.c_double)]
+
+
+@lru_cache(maxsize=None)
+def _step_library():
+    """fmus/common/fmi_step.c compiled (once, cached like the FMUs) and loaded; None when it cannot
+    be built (no C compiler: FMUs from other tools need none), and the FMI calls stay separate."""
+    from .cbuild import FMUS_DIR, shared_library
+    try:
+        lib = ctypes.CDLL(str(shared_library("fmi_step", FMUS_DIR / "common", ("fmi_step.c",),
+                                             what="the FMU step helper")))
+    except (BuildError, OSError):
+        return None
+    for f in (lib.cosim_fmi2_calls, lib.cosim_fmi3_calls):
+        f.argtypes, f.restype = (ctypes.c_void_p, ctypes.c_double, ctypes.c_double), ctypes.c_int
+    return lib
 
 
 def check_archive(path: Path) -> list[str]:
@@ -133,6 +159,9 @@ class FMUBlock(Block):
     """
 
     kind = "fmu"
+    # One ctypes call per step where the FMU allows it (see _bind_step_call); False keeps the
+    # three FMI calls of a step separate (the tests compare the two).
+    one_call_step: bool = True
 
     def __init__(self, name: str, path: str | Path, *, params: dict[str, Any] | None = None,
                  ports: dict[str, list[str]] | None = None, rate: int = 1,
@@ -172,6 +201,8 @@ class FMUBlock(Block):
         self._initialized = False   # initialization mode left: Terminate is allowed
         self._health = "ok"         # "discard", "error" or "fatal" after such a status
         self._ckpt = None           # the FMU state saved by get_state (one, overwritten)
+        self._ckpt_u = None         # and the Real inputs io() had copied, not yet set (see _bind_step_call)
+        self._in_buffer = np.zeros(0)
         self._t = 0.0
 
     # ---------- structure ----------
@@ -423,7 +454,7 @@ class FMUBlock(Block):
                                block=self.name, function=fn) from None
         try:
             self._bind_fast_calls()
-            self.refresh(t0)  # the state outputs, computed in initialization mode
+            self._fetch(t0)  # the state outputs, computed in initialization mode
         except BaseException:
             self.close()
             raise
@@ -435,7 +466,7 @@ class FMUBlock(Block):
             return
         fn = "fmi2ExitInitializationMode" if self.fmi_version == 2 else "fmi3ExitInitializationMode"
         try:
-            self.io(t0)
+            self._set_inputs(t0)
             self._in_init = False
             self._fmu.exitInitializationMode()
             self._initialized = True
@@ -447,7 +478,7 @@ class FMUBlock(Block):
             self.close()
             raise err from None
         try:
-            self.refresh(t0)  # feedthrough outputs are published at the first io()
+            self._fetch(t0)  # feedthrough outputs are published at the first io()
         except BaseException:
             self.close()
             raise
@@ -468,6 +499,7 @@ class FMUBlock(Block):
             getattr(fmu, fn)(fmu.component, ctypes.byref(self._ckpt))
         except Exception as exc:
             raise self._error(exc, fn) from None
+        self._ckpt_u = self._in_buffer.copy()  # inputs that io() left for the next step call
         return self._ckpt
 
     def set_state(self, state) -> None:
@@ -478,6 +510,9 @@ class FMUBlock(Block):
         except Exception as exc:
             raise self._error(exc, fn) from None
         self._health = "ok"
+        if self._ckpt_u is not None:
+            self._in_buffer[:] = self._ckpt_u
+        self._fetch(self._t)  # the restored outputs, in the buffer refresh() publishes
 
     def _bind_fast_calls(self) -> None:
         """Bind refresh/io/advance as closures over preallocated ctypes buffers.
@@ -556,7 +591,7 @@ class FMUBlock(Block):
             # One copy of the buffer per call, each port a slice of it (a copy: held values must not
             # change under readers; one copy instead of one per port saves numpy calls per step).
             ends = np.cumsum([v.size for v in views]).tolist()
-            spans = [(s, b - v.size, b) for (s, v), b in zip(pairs, ends)]
+            spans = [(s, slice(b - v.size, b)) for (s, v), b in zip(pairs, ends)]
             if api == real:
                 if v2:
                     def get(t):
@@ -564,16 +599,23 @@ class FMUBlock(Block):
                         if st > 1:
                             fail(fname, st, t)
                         y = np_all.copy()
-                        for s, a, b in spans:
-                            vals[s] = y[a:b]
+                        for s, part in spans:
+                            vals[s] = y[part]
                 else:
                     def get(t):
                         st = get_f(c, vr, nvr, val, n)
                         if st > 1:
                             fail(fname, st, t)
                         y = np_all.copy()
-                        for s, a, b in spans:
-                            vals[s] = y[a:b]
+                        for s, part in spans:
+                            vals[s] = y[part]
+
+                def publish(t):
+                    """The outputs the buffer holds (filled by the step call), as get publishes them."""
+                    y = np_all.copy()
+                    for s, part in spans:
+                        vals[s] = y[part]
+                get.publish, get.get_f, get.buffer = publish, get_f, (vr, nvr, val, n)
             else:
                 def get(t):
                     st = get_f(c, vr, nvr, val) if v2 else get_f(c, vr, nvr, val, n)
@@ -595,8 +637,8 @@ class FMUBlock(Block):
                     g(t)
             return get_all
 
-        self.refresh = getter(self.state_outputs)  # type: ignore[method-assign]
-        self.refresh.fmi_call = (block, f"{pre}Get{real}")  # for the watchdog's message (cosim.guard)
+        fetch = getter(self.state_outputs)
+        self.refresh = fetch  # type: ignore[method-assign]
         get_ft = getter(self.feedthrough_outputs)
         has_ft = bool(self.feedthrough_outputs)
 
@@ -624,10 +666,18 @@ class FMUBlock(Block):
                 if st > 1:
                     fail(fname, st, t)
 
+        def copy_in(t):
+            for dst, s in in_pairs:
+                dst[:] = vals[s]
+        if len(in_pairs) == 1:   # one input port (the arms' tau): no loop
+            (dst1, s1), = in_pairs
+
+            def copy_in(t):
+                dst1[:] = vals[s1]
+
         if nvr_in and not others:
             def io(t):
-                for dst, s in in_pairs:
-                    dst[:] = vals[s]
+                copy_in(t)
                 st = set_real(c, vr_in, nvr_in, val_in) if v2 else set_real(c, vr_in, nvr_in, val_in, n_in)
                 if st > 1:
                     fail(set_name, st, t)
@@ -648,8 +698,9 @@ class FMUBlock(Block):
             def io(t):
                 if has_ft:
                     get_ft(t)
-        self.io = io  # type: ignore[method-assign]
+        self.io = self._set_inputs = io  # type: ignore[method-assign]
         io.fmi_call = (block, set_name if nvr_in else f"{pre}Get{real}")
+        fetch.fmi_call = (block, f"{pre}Get{real}")  # for the watchdog's message (cosim.guard)
 
         def reject(t, H, st, why):
             me._t = t
@@ -658,14 +709,25 @@ class FMUBlock(Block):
             raise StepRejected(why, block=block, function=step_name, status=status.get(st, str(st)),
                                time=t, step=H)
 
+        def step_failed(t, H, st, function, event=False, terminate=False, early=False, last_t=0.0):
+            """Raise for a step call that returned above Warning, or (FMI 3.0) whose step asked
+            for an event or for termination or returned early."""
+            me._t = t
+            if st == 2 and function == step_name:
+                reject(t, H, st, f"the FMU refused the step of {H:g} s")
+            if st > 1:
+                fail(function, st, t)
+            if terminate:
+                raise FMUError("the FMU asked to terminate the simulation "
+                               "(terminateSimulation = true)", block=block, function=function, time=t)
+            reject(t, H, st, f"the FMU returned early at t = {last_t:.6g} s "
+                             f"(earlyReturn = {early}, eventHandlingNeeded = {event})")
+
         if v2:
             def advance(t, H):
                 st = step_f(c, t, H, 1)
                 if st > 1:
-                    if st == 2:
-                        reject(t, H, st, f"the FMU refused the step of {H:g} s")
-                    self._t = t
-                    fail(step_name, st, t)
+                    step_failed(t, H, st, step_name)
         else:
             flags = [ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool(), ctypes.c_double()]
             self._keep.extend(flags)
@@ -675,18 +737,74 @@ class FMUBlock(Block):
             def advance(t, H):
                 st = step_f(c, t, H, True, a1, a2, a3, a4)
                 if st > 1 or terminate.value or early.value or event.value:
-                    self._t = t
-                    if st == 2:
-                        reject(t, H, st, f"the FMU refused the step of {H:g} s")
-                    if st > 1:
-                        fail(step_name, st, t)
-                    if terminate.value:
-                        raise FMUError("the FMU asked to terminate the simulation "
-                                       "(terminateSimulation = true)", block=block, function=step_name, time=t)
-                    reject(t, H, st, f"the FMU returned early at t = {last_t.value:.6g} s "
-                                     f"(earlyReturn = {early.value}, eventHandlingNeeded = {event.value})")
+                    step_failed(t, H, st, step_name, event.value, terminate.value, early.value, last_t.value)
         self.advance = advance  # type: ignore[method-assign]
         advance.fmi_call = (block, step_name)
+        self._fetch = fetch
+        self._in_buffer = np_in
+        if nvr_in and not others:
+            self._bind_step_call(set_real, step_f, fetch, get_ft if has_ft else None,
+                                 (vr_in, nvr_in, val_in, n_in), copy_in, c, fail, step_failed)
+
+    def _bind_step_call(self, set_f, step_f, get_state, get_ft, in_buffer, copy_in, c, fail,
+                        step_failed) -> None:
+        """Fewer ctypes calls a step, for an FMU whose inputs and outputs are all Real: the FMI
+        calls of a step are made from C (fmus/common/fmi_step.c), several in one ctypes call (a
+        call costs more than the two-link arm's whole step). An FMU whose outputs depend on no
+        input (a plant) takes one call a step: io() only copies the inputs into their buffer,
+        advance() sets them, does the step and gets the outputs, refresh() publishes them. With
+        direct feedthrough, io() sets the inputs and gets the feedthrough outputs in one call,
+        advance() does the step and gets the state outputs in another. Nothing reads the FMU
+        between its io and its step, nor changes it between its step and its refresh (the master's
+        order), so the FMI calls are the same, in the same order; only a failing fmi2SetReal of a
+        plant is reported by advance instead of io. Without a C compiler (the helper is compiled
+        on first use) the calls stay separate."""
+        publish = getattr(get_state, "publish", None)
+        if get_ft is not None and getattr(get_ft, "publish", None) is None:
+            return
+        lib = _step_library() if self.one_call_step and publish is not None else None
+        if lib is None:
+            return
+        v2 = self.fmi_version == 2
+        pre, real = ("fmi2", "Real") if v2 else ("fmi3", "Float64")
+        names = (f"{pre}Set{real}", f"{pre}DoStep", f"{pre}Get{real}")
+        calls = lib.cosim_fmi2_calls if v2 else lib.cosim_fmi3_calls
+        addr = lambda f: ctypes.cast(f, ctypes.c_void_p).value
+        block = self.name
+
+        def prepared(set_, step, get):
+            """A cosim_step_call of the calls given (None: not made), kept alive by the block."""
+            out = get.buffer if get is not None else (None, 0, None, 0)
+            call = _StepCall(set_ and addr(set_f), step and addr(step_f), get and addr(get.get_f), c,
+                             *in_buffer[:2], in_buffer[3], in_buffer[2], *out[:2], out[3], out[2])
+            self._keep.append(call)
+            return call, ctypes.addressof(call)
+
+        if get_ft is None:
+            call, p_call = prepared(True, True, get_state)
+            io = copy_in
+        else:
+            ft, p_ft = prepared(True, None, get_ft)
+            publish_ft = get_ft.publish
+            call, p_call = prepared(None, True, get_state)
+
+            def io(t):
+                copy_in(t)
+                st = calls(p_ft, t, 0.0)
+                if st > 1:
+                    fail(names[ft.failed], st, t)
+                publish_ft(t)
+
+        def advance(t, H):
+            st = calls(p_call, t, H)
+            if st > 1 or (not v2 and (call.event or call.terminate or call.early)):
+                step_failed(t, H, st, names[call.failed], call.event, call.terminate, call.early,
+                            call.last_t)
+
+        # for the watchdog's message (cosim.guard): the call of each that does the work
+        io.fmi_call, advance.fmi_call, publish.fmi_call = ((block, names[0]), (block, names[1]),
+                                                           (block, names[2]))
+        self.io, self.advance, self.refresh = io, advance, publish  # type: ignore[method-assign]
 
     def refresh(self, t: float) -> None:  # replaced per instance by _bind_fast_calls
         raise FMUError("the FMU is not started", block=self.name, function="refresh")

@@ -79,9 +79,11 @@ static inline double friction_coulomb(double v, double eps_c)
     return v > 0.0 ? 1.0 : (v < 0.0 ? -1.0 : 0.0);
 }
 
-/* The Stribeck curve g(v) = F_c + (F_s - F_c) exp(-(v / v_s)^2). */
+/* The Stribeck curve g(v) = F_c + (F_s - F_c) exp(-(v / v_s)^2). Without the Stribeck effect
+ * (F_s = F_c) it is F_c, the value the formula gives for every finite v, without the exp. */
 static inline double friction_stribeck(const friction_params *p, double v)
 {
+    if (p->F_s == p->F_c) return p->F_c;
     const double r = v / p->v_s;
     return p->F_c + (p->F_s - p->F_c) * exp(-r * r);
 }
@@ -93,8 +95,12 @@ static inline double friction_stribeck(const friction_params *p, double v)
 static inline double friction_torque(const friction_params *p, double dq, double *z, double h)
 {
     double g, a, z0, z_ss, e, mean;
-    if (p->model != FRICTION_LUGRE)
-        return p->F_v * dq + friction_stribeck(p, dq) * friction_coulomb(dq, p->eps_c);
+    if (p->model != FRICTION_LUGRE) {
+        /* g = 0 (no Coulomb friction, the default of every arm) adds 0 to F_v dq: the tanh is
+         * skipped, which makes a joint without friction cost two multiplications per stage. */
+        g = friction_stribeck(p, dq);
+        return g != 0.0 ? p->F_v * dq + g * friction_coulomb(dq, p->eps_c) : p->F_v * dq;
+    }
     g = friction_stribeck(p, dq);
     a = p->sigma0 * fabs(dq) / g;
     z0 = *z;

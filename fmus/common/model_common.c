@@ -106,12 +106,16 @@ CosimStatus cosim_do_step(Model *m, const char *fn, double t, double h) {
     return status;
 }
 
-/* The table row of a value reference, and the element it names (FMI 2.0 scalars of a vector). */
-static const VarInfo *find_var(uint32_t vr, bool arrays, size_t *element) {
-    for (size_t i = 0; i < MODEL_VAR_COUNT; i++) {
+/* The table row of a value reference, and the element it names (FMI 2.0 scalars of a vector).
+ * The search starts at row *hint and wraps around; *hint becomes the row found. A master's list
+ * names the scalars of a vector, and vectors, in table order (q[1], q[2], dq[1], ...), so each
+ * reference after the first is found at the first or second row tried. */
+static const VarInfo *find_var(uint32_t vr, bool arrays, size_t *element, size_t *hint) {
+    for (size_t k = 0, i = *hint; k < MODEL_VAR_COUNT; k++, i = i + 1 < MODEL_VAR_COUNT ? i + 1 : 0) {
         const VarInfo *v = &MODEL_VAR_TABLE[i];
         if (vr == v->vr || (!arrays && vr > v->vr && vr < v->vr + v->size)) {
             *element = vr - v->vr;
+            *hint = i;
             return v;
         }
     }
@@ -146,7 +150,7 @@ CosimStatus cosim_access(Model *m, const char *fn, VarType type, bool write, boo
         m->inputs_changed = false;
     }
 #endif
-    size_t pos = 0;
+    size_t pos = 0, hint = 0;
     for (size_t i = 0; i < nvr; i++) {
         if (vr[i] == VR_time) {
             if (write)
@@ -161,7 +165,7 @@ CosimStatus cosim_access(Model *m, const char *fn, VarType type, bool write, boo
             continue;
         }
         size_t element;
-        const VarInfo *v = find_var(vr[i], arrays, &element);
+        const VarInfo *v = find_var(vr[i], arrays, &element, &hint);
         if (!v) return cosim_log(m, COSIM_ERROR, "%s: unknown value reference %u", fn, (unsigned)vr[i]);
         if (v->type != type)
             return cosim_log(m, COSIM_ERROR, "%s: value reference %u (%s) is a %s variable", fn,

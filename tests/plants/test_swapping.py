@@ -50,8 +50,8 @@ params = { K_fj = [51.25, 51.25] }
 MONO_CONNECTIONS = ('"controller.tau -> damping.tau_r", "robot.dq -> damping.dq", "robot.dq_m -> damping.dq_m",\n'
                     '    "damping.tau -> robot.tau",')
 ROBOT, MONO_ROBOT = 'fmu = "slotine_li_2link"', 'fmu = "flexible_arm"\nrobot = "slotine_li_2link"'
-PARAMS = "params = { n_substeps = 10 }"
-MONO_PARAMS = "params = { n_substeps = 10, K = [1.0e4, 1.0e4], J = [0.134, 0.134], B = [1.0, 1.0] }"
+PARAMS = "params = { n_substeps = 1 }"
+MONO_PARAMS = "params = { n_substeps = 1, K = [1.0e4, 1.0e4], J = [0.134, 0.134], B = [1.0, 1.0] }"
 # a foreign-to-Python FMU: its true values are numbers (here none) and it is drawn from its description
 TRUE, DRAW = 'true = "robot"', 'component = "robot"'
 
