@@ -138,6 +138,17 @@ static inline void friction_net(int n, const friction_params *p, const double *d
                                                          : friction_torque(&p[i], dq[i], NULL, 0.0));
 }
 
+/* 1 when none of the n joints has friction (static, F_v = F_c = F_s = 0: the torque is 0 at every
+ * finite velocity), so that an integrator can skip friction_hold() and friction_net(). */
+static inline int friction_none(int n, const friction_params *p)
+{
+    int i;
+    for (i = 0; i < n; ++i)
+        if (p[i].model == FRICTION_LUGRE || p[i].F_v != 0.0 || p[i].F_c != 0.0 || p[i].F_s != 0.0)
+            return 0;
+    return 1;
+}
+
 /* LuGre's dz/dt = dq - sigma0 |dq| z / g(dq) at one instant (0 for a static model). */
 static inline double friction_dz(const friction_params *p, double dq, double z)
 {

@@ -174,7 +174,14 @@ CosimStatus cosim_access(Model *m, const char *fn, VarType type, bool write, boo
             return cosim_log(m, COSIM_ERROR, "%s: %s '%s' (value reference %u) cannot be set in %s",
                              fn, CAUSALITY_NAMES[v->causality], v->name, (unsigned)vr[i],
                              PHASE_NAMES[m->phase]);
-        const size_t n = arrays ? v->size : 1;
+        size_t n = arrays ? v->size : 1;
+        /* FMI 2.0: the references that follow and name the next elements of the same vector
+         * (q[1], q[2], ...) are copied with this one */
+        if (!arrays)
+            while (i + 1 < nvr && vr[i + 1] == vr[i] + 1 && element + n < v->size) {
+                n++;
+                i++;
+            }
         if (pos + n > nvalues) {
             pos += n;
             break;

@@ -35,6 +35,7 @@ int twolink_rk4(const double a[4], const double tau[2], int n_substeps, double h
     double x[4] = {x_io[0], x_io[1], x_io[2], x_io[3]};
     double z[2] = {z_io ? z_io[0] : 0.0, z_io ? z_io[1] : 0.0}, held[2] = {0.0, 0.0};
     const double dt = h / n_substeps;
+    if (fp && friction_none(2, fp)) fp = NULL;  /* checked once per step, not at every stage */
     for (int k = 0; k < n_substeps; k++) {
         double k1[4], k2[4], k3[4], k4[4], y[4];
         if (fp) friction_hold(2, fp, &x[2], z, dt, held);
@@ -59,7 +60,7 @@ void twolink_friction_acceleration(const double a[4], const friction_params fp[2
                                    const double q[2], const double dq[2], const double z[2],
                                    const double tau[2], double ddq[2]) {
     double u[2] = {tau[0], tau[1]}, held[2], zz[2] = {z ? z[0] : 0.0, z ? z[1] : 0.0};
-    if (fp) {
+    if (fp && !friction_none(2, fp)) {
         friction_hold(2, fp, dq, zz, 0.0, held);
         friction_net(2, fp, dq, held, tau, u);
     }
