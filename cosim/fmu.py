@@ -8,7 +8,8 @@ model structure's dependencies (no ``dependencies`` attribute means: depends on 
 
 The lifecycle (instantiate, set up, initialisation mode, terminate, free) goes through fmpy, which
 raises on a bad status; the per-step calls (set inputs, get outputs, do step) go straight to the
-ctypes functions fmpy loaded, with preallocated buffers, so a step costs what the FMI calls cost.
+functions fmpy loaded, with preallocated buffers, several in one ctypes call where the FMU's ports
+allow it (fmus/common/fmi_step.c), so a step costs little more than the FMI calls.
 Any status above Warning raises :class:`FMUError` naming the block, the function, the status and
 the simulation time.
 """
