@@ -79,9 +79,11 @@ static inline double friction_coulomb(double v, double eps_c)
     return v > 0.0 ? 1.0 : (v < 0.0 ? -1.0 : 0.0);
 }
 
-/* The Stribeck curve g(v) = F_c + (F_s - F_c) exp(-(v / v_s)^2). */
+/* The Stribeck curve g(v) = F_c + (F_s - F_c) exp(-(v / v_s)^2). Without the Stribeck effect
+ * (F_s = F_c) it is F_c, the value the formula gives for every finite v, without the exp. */
 static inline double friction_stribeck(const friction_params *p, double v)
 {
+    if (p->F_s == p->F_c) return p->F_c;
     const double r = v / p->v_s;
     return p->F_c + (p->F_s - p->F_c) * exp(-r * r);
 }
@@ -93,8 +95,12 @@ static inline double friction_stribeck(const friction_params *p, double v)
 static inline double friction_torque(const friction_params *p, double dq, double *z, double h)
 {
     double g, a, z0, z_ss, e, mean;
-    if (p->model != FRICTION_LUGRE)
-        return p->F_v * dq + friction_stribeck(p, dq) * friction_coulomb(dq, p->eps_c);
+    if (p->model != FRICTION_LUGRE) {
+        /* g = 0 (no Coulomb friction, the default of every arm) adds 0 to F_v dq: the tanh is
+         * skipped, which makes a joint without friction cost two multiplications per stage. */
+        g = friction_stribeck(p, dq);
+        return g != 0.0 ? p->F_v * dq + g * friction_coulomb(dq, p->eps_c) : p->F_v * dq;
+    }
     g = friction_stribeck(p, dq);
     a = p->sigma0 * fabs(dq) / g;
     z0 = *z;
@@ -130,6 +136,17 @@ static inline void friction_net(int n, const friction_params *p, const double *d
     for (i = 0; i < n; ++i)
         out[i] = tau[i] - (p[i].model == FRICTION_LUGRE ? held[i]
                                                          : friction_torque(&p[i], dq[i], NULL, 0.0));
+}
+
+/* 1 when none of the n joints has friction (static, F_v = F_c = F_s = 0: the torque is 0 at every
+ * finite velocity), so that an integrator can skip friction_hold() and friction_net(). */
+static inline int friction_none(int n, const friction_params *p)
+{
+    int i;
+    for (i = 0; i < n; ++i)
+        if (p[i].model == FRICTION_LUGRE || p[i].F_v != 0.0 || p[i].F_c != 0.0 || p[i].F_s != 0.0)
+            return 0;
+    return 1;
 }
 
 /* LuGre's dz/dt = dq - sigma0 |dq| z / g(dq) at one instant (0 for a static model). */

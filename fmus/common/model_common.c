@@ -106,12 +106,16 @@ CosimStatus cosim_do_step(Model *m, const char *fn, double t, double h) {
     return status;
 }
 
-/* The table row of a value reference, and the element it names (FMI 2.0 scalars of a vector). */
-static const VarInfo *find_var(uint32_t vr, bool arrays, size_t *element) {
-    for (size_t i = 0; i < MODEL_VAR_COUNT; i++) {
+/* The table row of a value reference, and the element it names (FMI 2.0 scalars of a vector).
+ * The search starts at row *hint and wraps around; *hint becomes the row found. A master's list
+ * names the scalars of a vector, and vectors, in table order (q[1], q[2], dq[1], ...), so each
+ * reference after the first is found at the first or second row tried. */
+static const VarInfo *find_var(uint32_t vr, bool arrays, size_t *element, size_t *hint) {
+    for (size_t k = 0, i = *hint; k < MODEL_VAR_COUNT; k++, i = i + 1 < MODEL_VAR_COUNT ? i + 1 : 0) {
         const VarInfo *v = &MODEL_VAR_TABLE[i];
         if (vr == v->vr || (!arrays && vr > v->vr && vr < v->vr + v->size)) {
             *element = vr - v->vr;
+            *hint = i;
             return v;
         }
     }
@@ -146,7 +150,7 @@ CosimStatus cosim_access(Model *m, const char *fn, VarType type, bool write, boo
         m->inputs_changed = false;
     }
 #endif
-    size_t pos = 0;
+    size_t pos = 0, hint = 0;
     for (size_t i = 0; i < nvr; i++) {
         if (vr[i] == VR_time) {
             if (write)
@@ -161,7 +165,7 @@ CosimStatus cosim_access(Model *m, const char *fn, VarType type, bool write, boo
             continue;
         }
         size_t element;
-        const VarInfo *v = find_var(vr[i], arrays, &element);
+        const VarInfo *v = find_var(vr[i], arrays, &element, &hint);
         if (!v) return cosim_log(m, COSIM_ERROR, "%s: unknown value reference %u", fn, (unsigned)vr[i]);
         if (v->type != type)
             return cosim_log(m, COSIM_ERROR, "%s: value reference %u (%s) is a %s variable", fn,
@@ -170,7 +174,14 @@ CosimStatus cosim_access(Model *m, const char *fn, VarType type, bool write, boo
             return cosim_log(m, COSIM_ERROR, "%s: %s '%s' (value reference %u) cannot be set in %s",
                              fn, CAUSALITY_NAMES[v->causality], v->name, (unsigned)vr[i],
                              PHASE_NAMES[m->phase]);
-        const size_t n = arrays ? v->size : 1;
+        size_t n = arrays ? v->size : 1;
+        /* FMI 2.0: the references that follow and name the next elements of the same vector
+         * (q[1], q[2], ...) are copied with this one */
+        if (!arrays)
+            while (i + 1 < nvr && vr[i + 1] == vr[i] + 1 && element + n < v->size) {
+                n++;
+                i++;
+            }
         if (pos + n > nvalues) {
             pos += n;
             break;
