@@ -42,6 +42,7 @@ import numpy as np
 from cosim.params import Gain, ParamGain
 from cosim.registry import register
 
+from ._linalg import eigvalsh, inv
 from .base import AdaptiveController, Law
 from .middleton_goodwin import MiddletonGoodwin
 
@@ -115,9 +116,9 @@ class Composite(AdaptiveController):
         if self._ls:
             dFi = Yf.T.dot(Yf)                                         # (109)
             if self._forget:
-                lam_min = np.linalg.eigvalsh(x.F_inv)[0]
+                lam_min = eigvalsh(x.F_inv)[0]
                 dFi = dFi - self.params.lambda0 * max(0.0, 1.0 - 1.0 / (lam_min * self.params.k0)) * x.F_inv
             dx["F_inv"] = dFi
-            self._F = np.linalg.inv(x.F_inv)
+            self._F = inv(x.F_inv)
         return Law(tau=tau, rho=-(r.dot(Y) + eps.dot(Yf)),             # (108)
                    err=r, V=0.5 * r.dot(self.model.inertia(s.q).dot(r)), dx=dx)

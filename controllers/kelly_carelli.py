@@ -66,10 +66,11 @@ class KellyCarelli(AdaptiveController):
     def law(self, t, s, theta_hat):
         w, x = self.w, self.state
         a = s.ddq_d - self.K_v.dot(s.de) - self.K_p.dot(s.e)       # (38, 40)
-        r_f = w * (s.dq - x.dq_f) - x.a_f                          # W[q'' - a] without q''
+        ddq_f = w * (s.dq - x.dq_f)                                 # W[q''] = (q'_f)'
+        r_f = ddq_f - x.a_f                                        # W[q'' - a] without q''
         Y = self.model.regressor(s.q, s.dq, x.dq_f + x.a_f / w, a)  # v_KC = q'_f + a_f / w
         return Law(tau=Y.dot(theta_hat),                          # (103)
                    rho=-r_f.dot(Y),                               # (107)
                    err=r_f,
                    V=0.5 * r_f.dot(self.model.inertia(s.q).dot(r_f)),
-                   dx={"dq_f": w * (s.dq - x.dq_f), "a_f": w * (a - x.a_f)})   # (73)
+                   dx={"dq_f": ddq_f, "a_f": w * (a - x.a_f)})             # (73)

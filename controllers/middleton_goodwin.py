@@ -57,6 +57,7 @@ import numpy as np
 from cosim.params import Gain
 from cosim.registry import register
 
+from ._linalg import solve
 from .base import AdaptiveController, Law
 
 
@@ -112,12 +113,13 @@ class MiddletonGoodwin(AdaptiveController):
 
     def Y_Ddot(self, q, dq, h=1e-6):
         """Y_Ddot(q, q') theta = D'(q, q'; theta) q', the derivative of Y_D along q'."""
-        return (self.Y_D(q + h * dq, dq) - self.Y_D(q - h * dq, dq)) / (2 * h)
+        hdq = h * dq
+        return (self.Y_D(q + hdq, dq) - self.Y_D(q - hdq, dq)) / (2 * h)
 
     def filter_input(self, q, dq):
         """Y_D(q, q') and the input Y_2 - w Y_D of the filter Z."""
-        YD = self.Y_D(q, dq)
-        return YD, self.model.regressor(q, dq, dq, self._zero) - self.Y_Ddot(q, dq) - self.w * YD
+        # Y is linear in its acceleration argument: Y(q, q', q', 0) - w Y_D(q, q') = Y(q, q', q', -w q')
+        return self.Y_D(q, dq), self.model.regressor(q, dq, dq, -self.w * dq) - self.Y_Ddot(q, dq)
 
     def initial_states(self, s):
         return {"Z": -self.w * self.Y_D(s.q, s.dq), "tau_f": np.zeros(self.n)}
@@ -134,7 +136,7 @@ class MiddletonGoodwin(AdaptiveController):
         a = s.ddq_d - self.K_v.dot(s.de) - self.K_p.dot(s.e)           # (38, 40)
         Ch = m.coriolis(s.q, s.dq, theta_hat)
         dDh = Ch + Ch.T + m.inertia(s.q, dth)                          # (80)
-        z = np.linalg.solve(m.inertia(s.q, theta_hat), eps)            # D_hat^-1 eps
+        z = solve(m.inertia(s.q, theta_hat), eps)            # D_hat^-1 eps
         tau = m.regressor(s.q, s.dq, s.dq, a).dot(theta_hat) + (Yf.dot(dth) - dDh.dot(z)) / w   # (79)
         return Law(tau=tau, rho=rho, err=eps,
                    dx={"Z": w * (U - x.Z), "tau_f": w * (tau - x.tau_f)})
