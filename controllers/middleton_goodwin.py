@@ -112,7 +112,11 @@ class MiddletonGoodwin(AdaptiveController):
         return Y if getattr(self.model, "gravity_free", False) else Y - self.model.regressor(q, z, z, z)
 
     def Y_Ddot(self, q, dq, h=1e-6):
-        """Y_Ddot(q, q') theta = D'(q, q'; theta) q', the derivative of Y_D along q'."""
+        """Y_Ddot(q, q') theta = D'(q, q'; theta) q', the derivative of Y_D along q': the model's
+        closed form when it has one (``regressor_Ddot``), else a central difference."""
+        closed = getattr(self.model, "regressor_Ddot", None)
+        if closed is not None:
+            return closed(q, dq)
         hdq = h * dq
         return (self.Y_D(q + hdq, dq) - self.Y_D(q - hdq, dq)) / (2 * h)
 

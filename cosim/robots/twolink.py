@@ -109,6 +109,15 @@ class SlotineLi2Link:
             0.0, a1_ + a2_, c2 * a1_ + s2 * cv2, s2 * a1_ - c2 * cv2,
         ]).reshape(2, 4)
 
+    def regressor_Ddot(self, q, dq):
+        """Y_Ddot(q, dq) with Y_Ddot @ (a1..a4) = D'(q, dq) dq, the rate of D along dq, in closed
+        form (a filtered-regressor law needs it every step): only cos q2 and sin q2 vary, at rate dq2."""
+        q2 = float(q[1])
+        c2, s2 = math.cos(q2), math.sin(q2)
+        dq1, dq2 = dq.tolist()
+        k1, k2 = (2.0 * dq1 + dq2) * dq2, dq1 * dq2   # d/dt of D's rows' (cos q2, sin q2) factors / dq2
+        return np.array([0.0, 0.0, -s2 * k1, c2 * k1, 0.0, 0.0, -s2 * k2, c2 * k2]).reshape(2, 4)
+
     # Drawing only: link 2 is drawn to its tip at twice its centre of mass distance, along the
     # offset angle delta_e of the end effector's centre of mass.
     def link_points(self, q):

@@ -81,6 +81,23 @@ def test_filter_identities_hold_on_the_filter_states():
     assert dev[1][0] < 0.65 * dev[0][0] and dev[1][1] < 0.65 * dev[0][1], dev
 
 
+def test_Y_Ddot_is_the_rate_of_D_along_dq():
+    """Y_Ddot(q, q') a = D'(q, q'; a) q' (the filter input's term from D q'' = d/dt(D q') - D' q'),
+    against d/ds D(q + s q'; e_j) q' by a central difference of D, column j by column: the two-link
+    model's closed form that the law uses (D from the independent reference), and the law's central
+    difference of Y_D for a model without one (the arm with rotors, D from that model)."""
+    rng = np.random.default_rng(3)
+    for model, D in (("slotine_li_2link", lambda e, q: D_C(e, q, Z2)[0]),
+                     ("slotine_li_2link_flexible", None)):
+        c = MiddletonGoodwin("c", MiddletonGoodwin.Params(model=model))
+        assert hasattr(c.model, "regressor_Ddot") == (D is not None)
+        D = D or (lambda e, q: c.model.inertia(q, e))
+        for q, dq in rng.normal(size=(5, 2, 2)):
+            rate = np.array([(D(e, q + 1e-6 * dq) - D(e, q - 1e-6 * dq)) @ dq / 2e-6
+                             for e in np.eye(c.p)]).T
+            np.testing.assert_allclose(c.Y_Ddot(q, dq), rate, atol=1e-8)
+
+
 def test_V_does_not_increase_and_the_projection_keeps_theta_hat_in_its_set():
     rises, over = [], []
     for h in (1e-3, 5e-4):
