@@ -8,9 +8,10 @@ theta with a regressor that needs no q'' (72): from D q'' = d/dt(D q') - D' q', 
     Y_f = w Y_D(q, q') + W[Y_2 - w Y_D(q, q')],   Y_f theta = tau_f,
 
 with Y_D(q, x) theta = D(q; theta) x and Y_2 = Y(q, q', q', 0) - Y_Ddot(q, q') the regressor of
--C^T q' + g (Y_Ddot theta = D'(q, q'; theta) q', by a central difference of Y_D along q'). Y_f is
-one n x p matrix filter Z' = -w Z + w (Y_2 - w Y_D), Y_f = w Y_D + Z, Z(0) = -w Y_D(q(0), q'(0)),
-and tau_f' = -w tau_f + w tau, tau_f(0) = 0, from the controller's own torque held over the step.
+-C^T q' + g (Y_Ddot theta = D'(q, q'; theta) q', from the model in closed form when it gives one,
+else by a central difference of Y_D along q'). Y_f is one n x p matrix filter
+Z' = -w Z + w (Y_2 - w Y_D), Y_f = w Y_D + Z, Z(0) = -w Y_D(q(0), q'(0)), and
+tau_f' = -w tau_f + w tau, tau_f(0) = 0, from the controller's own torque held over the step.
 Other initial values leave an error w e^(-wt) D q'(0).
 
     eps = Y_f theta_hat - tau_f = Y_f theta_tilde                                   (74, 75)
