@@ -20,7 +20,7 @@ import pytest
 rr = pytest.importorskip("rerun")
 
 from cosim.errors import CosimError  # noqa: E402
-from cosim.log import RunLog, read_scalars  # noqa: E402
+from cosim.log import Arm, Layout, RunLog, read_scalars  # noqa: E402
 from cosim.log import process  # noqa: E402
 from cosim.log.process import LogProcess  # noqa: E402
 
@@ -50,9 +50,24 @@ def content(path: Path) -> dict[str, int]:
     return out
 
 
+def link_frames(q: np.ndarray) -> np.ndarray:
+    """The planar arm's link frames 0..2 (rotations about z, translations along the links)."""
+    T = [np.eye(4)]
+    for qi, length in zip(q, (1.0, 0.8)):
+        c, s = np.cos(qi), np.sin(qi)
+        A = np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+        A[:3, 3] = A[:3, 0] * length
+        T.append(T[-1] @ A)
+    return np.array(T)
+
+
 def test_the_writer_process_writes_what_the_in_process_log_writes(tmp_path: Path) -> None:
+    """The same entities, rows and values, the arm's poses and link frames included (computed in
+    this process, sent as arrays)."""
     t, data = expected(230)
-    kw = dict(layout=LAYOUT, recording_name="same", chunk_rows=100, t_span=2.3,
+    layout = Layout(LAYOUT.tracks, LAYOUT.effort, LAYOUT.estimates, LAYOUT.panels,
+                    Arm(LAYOUT.arm.q, LAYOUT.arm.fk, link_frames, LAYOUT.arm.desired))
+    kw = dict(layout=layout, recording_name="same", chunk_rows=100, t_span=2.3,
               metadata={"gain": 2.0}, scenario_text="x = 1\n", scenario_file="s.toml")
     with RunLog(SIGNALS, path=tmp_path / "ref.rrd", **kw) as ref:
         for a in range(0, 230, 100):
@@ -67,7 +82,7 @@ def test_the_writer_process_writes_what_the_in_process_log_writes(tmp_path: Path
     assert log.error is None and log.t_last == t[-1]
     verify(tmp_path / "child.rrd")
     got, want = content(tmp_path / "child.rrd"), content(tmp_path / "ref.rrd")
-    assert got == want and "/world/arm " in got and "/world/arm_d " in got
+    assert got == want and {"/world/arm ", "/world/arm_d ", "/world/arm/frames "} <= set(got)
     for entity in ("/robot/q/1", "/controller/theta_hat/4", "/tracking/q/2", "/controller/theta_hat/true/1"):
         for a, b in zip(read_scalars(tmp_path / "child.rrd", entity), read_scalars(tmp_path / "ref.rrd", entity)):
             np.testing.assert_array_equal(a, b)
