@@ -65,7 +65,7 @@ class Amestegui(PDAdaptive):
         a = self.outer(s)                                                   # (38, 40)
         Y = self.model.regressor(s.q, s.dq, s.dq, s.ddq)                    # Y(q, q', q'')
         eps = self.model.inertia(s.q, self.theta0).dot(a - s.ddq)           # (64)
-        return Law(tau=self.model.regressor(s.q, s.dq, s.dq, a).dot(self.theta0)
-                   + Y.dot(theta_hat - self.theta0),                        # (62, 65)
+        return Law(tau=self.model.inverse_dynamics(s.q, s.dq, a, self.theta0)   # (62): D0 a + C0 q' + g0 + u
+                   + Y.dot(theta_hat - self.theta0),                        # (65)
                    rho=eps.dot(Y),                                          # (66)
                    err=eps)

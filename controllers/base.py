@@ -159,12 +159,13 @@ class TrackingController(PythonBlock):
     def signals(self, t: float, u: tuple) -> Signals:
         s = self.s
         if self._ddq:
-            s.q, s.dq, s.ddq, s.q_d, s.dq_d, s.ddq_d = u
+            q, dq, s.ddq, q_d, dq_d, ddq_d = u
         else:
-            s.q, s.dq, s.q_d, s.dq_d, s.ddq_d = u
+            q, dq, q_d, dq_d, ddq_d = u
+        s.q, s.dq, s.q_d, s.dq_d, s.ddq_d = q, dq, q_d, dq_d, ddq_d
         s.t = t
-        s.e = s.q - s.q_d
-        s.de = s.dq - s.dq_d
+        s.e = q - q_d
+        s.de = dq - dq_d
         return s
 
     def output(self, t, x, u):
@@ -244,6 +245,8 @@ class AdaptiveController(TrackingController):
         # (Gamma = pinv(Gamma_inv) is diagonal exactly when Gamma_inv is)
         self._Gamma_diag = np.diag(self.Gamma).tolist() if self._diag_G else None
         self._theta_list = self.theta.tolist()
+        self._Gi_diag = np.diag(self.Gamma_inv).copy() if self._diag_G else None
+        self._hG: tuple[float, np.ndarray] | None = None   # (h, h Gamma^-1), for the plain update
         if P.update_period < 1:
             raise ValueError(f"update_period must be a positive integer (steps), got {P.update_period}")
         for k in ("sigma", "sigma0", "dead_zone"):
@@ -302,9 +305,12 @@ class AdaptiveController(TrackingController):
 
     def V_theta(self, theta_hat: np.ndarray) -> float:
         g = self._Gamma_diag
-        if g is not None:   # sum_i Gamma_ii tt_i^2 on floats
-            tt = [a - b for a, b in zip(theta_hat.tolist(), self._theta_list)]
-            return self.V_theta_scale * sum([d * (gi * d) for gi, d in zip(g, tt)])
+        if g is not None:   # sum_i Gamma_ii tt_i^2 on floats (a plain loop: cheaper than map or numpy)
+            v = 0.0
+            for x, th, gi in zip(theta_hat.tolist(), self._theta_list, g):
+                d = x - th
+                v += d * (gi * d)
+            return self.V_theta_scale * v
         tt = theta_hat - self.theta
         return self.V_theta_scale * float(tt.dot(self.Gamma.dot(tt)))
 
@@ -348,7 +354,7 @@ class AdaptiveController(TrackingController):
     # -- the block --------------------------------------------------------------------------------
     def _evaluate(self, t: float, x: np.ndarray, u: tuple) -> tuple[Law, np.ndarray]:
         s = self.signals(t, u)
-        th = x[:self.p]
+        th = x[:self.p] if self._layout else x   # theta_hat is all of x without extra states
         if self._layout:
             self.state.bind(x)
         L = self.law(t, s, th)
@@ -387,7 +393,10 @@ class AdaptiveController(TrackingController):
         L = c[1] if c is not None and c[0] == t else self._evaluate(t, x, u)[0]
         if self._plain and not self._layout and not L.dx:
             self._k += 1
-            return x + h * self.Gamma_inv.dot(L.rho)
+            hG = self._hG
+            if hG is None or hG[0] != h:   # h Gamma^-1 (its diagonal when Gamma^-1 is diagonal), once per h
+                self._hG = hG = (h, h * (self._Gi_diag if self._diag_G else self.Gamma_inv))
+            return x + (hG[1] * L.rho if self._diag_G else hG[1].dot(L.rho))
         m = self.params.update_period
         k, self._k = self._k, self._k + 1
         step = m == 1 or k % m == 0
@@ -453,6 +462,32 @@ class AdaptiveController(TrackingController):
                     c = min(1.0, g / self.projection_delta)
                     rate = rate - c * Gdg * (gr / float(dg.dot(Gdg)))
         return rate
+
+
+class ErrorQuadratic:
+    """x^T P x with x = (e, e'), P (2n x 2n) fixed: the outer loop's part of a Lyapunov function.
+
+    Decided once: when the four n x n blocks of P are diagonal (eq. 50 with diagonal gains), the
+    sum sum_i P11_i e_i^2 + 2 P12_i e_i e'_i + P22_i e'_i^2 on Python floats, which costs less
+    than the concatenation and two products of the plain form (some 3,000 instructions a numpy
+    call); otherwise that plain form."""
+
+    def __init__(self, P: np.ndarray) -> None:
+        self.P = P
+        n = len(P) // 2
+        blocks = (P[:n, :n], P[:n, n:], P[n:, n:])
+        self._diag = (len(P) == 2 * n and np.array_equal(P[n:, :n], P[:n, n:].T)
+                      and all(np.array_equal(B, np.diag(np.diag(B))) for B in blocks))
+        self._rows = list(zip(*(np.diag(B).tolist() for B in blocks))) if self._diag else None
+
+    def __call__(self, e: np.ndarray, de: np.ndarray) -> float:
+        if self._rows is not None:
+            v = 0.0
+            for (p11, p12, p22), x, dx in zip(self._rows, e.tolist(), de.tolist()):
+                v += x * (p11 * x + p12 * dx) + dx * (p12 * x + p22 * dx)
+            return v
+        x = np.concatenate((e, de))
+        return float(x.dot(self.P.dot(x)))
 
 
 def lyapunov_P(K_p: np.ndarray, K_v: np.ndarray, lambda_P: np.ndarray) -> np.ndarray:

@@ -28,7 +28,7 @@ from cosim.block import Port
 from cosim.params import Gain, Vector
 from cosim.registry import register
 
-from .base import TrackingController, lyapunov_P
+from .base import ErrorQuadratic, TrackingController, lyapunov_P
 from .outer_loop import LinearSystem, OuterLoop
 
 
@@ -63,6 +63,7 @@ class ComputedTorque(TrackingController):
             gains = [self.K_p, self.K_I] if np.any(self.K_I) else [self.K_p]
             self.K = OuterLoop.integrators(gains, self.K_v)    # K(s) = K_v s + K_p + K_I / s (40)
             self.P = lyapunov_P(self.K_p, self.K_v, 0.25 * self.K_v)
+            self.V_x = ErrorQuadratic(self.P)
         self.outputs = (self.outputs[0], Port("V", 1, "", "x^T P x, x = (e, e') (eq. 50)", bounded=False))
 
     def initial_state(self):
@@ -71,8 +72,10 @@ class ComputedTorque(TrackingController):
     def output(self, t, x, u):
         s = self.signals(t, u)
         a = s.ddq_d - self.K.y(x, s.e, s.de)                   # (38, 40)
-        tau = self.model.regressor(s.q, s.dq, s.dq, a).dot(self.theta_c)   # (35)
-        xe = np.concatenate([s.e, s.de] + ([x] if self.params.K_s is not None else []))
+        tau = self.model.inverse_dynamics(s.q, s.dq, a, self.theta_c)     # (35): D a + C q' + g
+        if self.params.K_s is None:
+            return (tau, np.array([self.V_x(s.e, s.de)]))                 # x^T P x, x = (e, e')
+        xe = np.concatenate([s.e, s.de, x])
         return (tau, np.array([xe.dot(self.P.dot(xe))]))
 
     def derivative(self, t, x, u):

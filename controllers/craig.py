@@ -56,7 +56,7 @@ from cosim.params import Gain
 from cosim.registry import register
 
 from ._pd_adaptive import PDAdaptive, solve_pd
-from .base import Law, lyapunov_P
+from .base import ErrorQuadratic, Law, lyapunov_P
 
 
 @register("craig")
@@ -75,6 +75,7 @@ class Craig(PDAdaptive):
             if not getattr(P, k) > 0:
                 raise ValueError(f"{k} must be > 0 (the projection's margin and layer), got {getattr(P, k):g}")
         self.P = lyapunov_P(self.K_p, self.K_v, self.lambda_P)
+        self.V_x = ErrorQuadratic(self.P)                             # x^T P x, x = (e, e')
         self.projection_delta = P.delta
 
     def theta_hat_initial(self):
@@ -106,7 +107,6 @@ class Craig(PDAdaptive):
                                 f"(theta_hat = {np.array2string(theta_hat, precision=4)}, q = {np.array2string(s.q, precision=4)} rad)",
                                 time=t, block=self.name)
         Y = self.model.regressor(s.q, s.dq, s.dq, s.ddq)                    # Y(q, q', q'')
-        x = np.concatenate((s.e, s.de))
-        return Law(tau=self.model.regressor(s.q, s.dq, s.dq, a).dot(theta_hat),   # (42, 43)
+        return Law(tau=self.model.inverse_dynamics(s.q, s.dq, a, theta_hat),   # (42, 43): D_hat a + C_hat q' + g_hat
                    rho=-DinvsP.dot(Y),                                      # (49)
-                   err=sP, V=float(x.dot(self.P.dot(x))))                   # (52)
+                   err=sP, V=self.V_x(s.e, s.de))                           # (52)

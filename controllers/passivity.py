@@ -55,5 +55,5 @@ class Passivity(TrackingController):
         v = s.dq_d - self.L.y(x, s.e, s.de)                                # (92)
         a = s.ddq_d - self.L.sy(x, s.e, s.de)
         r = s.dq - v                                                       # (91)
-        tau = self.model.regressor(s.q, s.dq, v, a).dot(self.model.theta) - self.K_D.dot(r)  # (89)
-        return (tau, np.array([0.5 * r.dot(self.model.inertia(s.q).dot(r))]))
+        tau = self.model.torque(s.q, s.dq, v, a) - self.K_D.dot(r)         # (89): D a + C v + g - K_D r
+        return (tau, np.array([self.model.kinetic_energy(s.q, r)]))        # 1/2 r^T D r

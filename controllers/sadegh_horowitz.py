@@ -75,7 +75,7 @@ class SadeghHorowitz(AdaptiveController):
         return Law(tau=Y.dot(theta_hat) - self.K_D.dot(r),                    # (94)
                    rho=-r.dot(Y),                                             # (97)
                    err=r,
-                   V=0.5 * r.dot(self.model.inertia(s.q).dot(r)),             # (86)
+                   V=self.model.kinetic_energy(s.q, r),                       # (86): 1/2 r^T D r
                    dx={"z": self.L.dx(z, s.e)})
 
 

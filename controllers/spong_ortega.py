@@ -47,7 +47,7 @@ from cosim.params import Gain, Vector
 from cosim.registry import register
 
 from ._pd_adaptive import PDAdaptive, solve_pd
-from .base import Law, lyapunov_P
+from .base import ErrorQuadratic, Law, lyapunov_P
 
 
 @register("spong_ortega")
@@ -61,6 +61,7 @@ class SpongOrtega(PDAdaptive):
     def setup(self):
         self.theta0 = self.vector("theta0", self.params.theta0, self.model.theta)
         self.P = lyapunov_P(self.K_p, self.K_v, self.lambda_P)
+        self.V_x = ErrorQuadratic(self.P)                             # x^T P x, x = (e, e')
 
     def theta_hat_initial(self):
         return self.vector("theta_hat0", self.params.theta_hat0, self.theta0)
@@ -69,14 +70,13 @@ class SpongOrtega(PDAdaptive):
         a = self.outer(s)                                                   # (38, 40)
         Y = self.model.regressor(s.q, s.dq, s.dq, s.ddq)                    # Y(q, q', q'')
         dth = self.theta0 - theta_hat                                       # Delta theta_hat
-        tau = self.model.regressor(s.q, s.dq, s.dq, a).dot(self.theta0) - Y.dot(dth)   # (56, 59)
+        tau = self.model.inverse_dynamics(s.q, s.dq, a, self.theta0) - Y.dot(dth)    # (56, 59): D0 a + C0 q' + g0 + ...
         sP = s.de + self.lambda_P.dot(s.e)                                  # B^T P x
         D0inv_sP = solve_pd(self.model.inertia(s.q, self.theta0), sP)
         if D0inv_sP is None:
             raise DivergedError(f"diverged at t = {t:.6g} s: the nominal D(q; theta0) is not positive definite "
                                 f"at q = {np.array2string(s.q, precision=4)} rad (choose another theta0)",
                                 time=t, block=self.name)
-        x = np.concatenate((s.e, s.de))
         return Law(tau=tau,
                    rho=-D0inv_sP.dot(Y),                                    # (60)
-                   err=sP, V=float(x.dot(self.P.dot(x))))                   # (61)
+                   err=sP, V=self.V_x(s.e, s.de))                           # (61)

@@ -55,6 +55,16 @@ class SlotineLi2LinkFlexible:
         D[1, 1] += J2
         return D
 
+    def kinetic_energy(self, q, dq, theta=None):
+        """1/2 dq^T (D(q) + J) dq."""
+        a, J2, _ = self._split(theta)
+        return self.arm.kinetic_energy(q, dq, a) + 0.5 * float(J2) * float(dq[1]) ** 2
+
+    def torque(self, q, dq, v, a, theta=None):
+        """(D + J) a + C(q, dq) v + B v = Y_A(q, dq, v, a) theta_A."""
+        th, J2, B = self._split(theta)
+        return self.arm.torque(q, dq, v, a, th) + np.array([0.0, float(J2) * float(a[1])]) + B * v
+
     def coriolis(self, q, dq, theta=None):
         return self.arm.coriolis(q, dq, self._split(theta)[0])
 

@@ -359,12 +359,26 @@ class BaseParameterModel:
         self.param_names = base.names
         self.theta = base.K @ model.theta
         self._cols = base.columns
+        self._full_key, self._full_theta = None, None
 
     def _full(self, theta):
-        return None if theta is None else self.base.E @ np.asarray(theta, float)
+        if theta is None:
+            return None
+        theta = np.asarray(theta, float)
+        key = theta.tobytes()   # a law's constant theta_c or theta0: E theta once, not per step
+        if key != self._full_key:
+            self._full_key, self._full_theta = key, self.base.E @ theta
+        return self._full_theta
 
     def inertia(self, q, theta=None):
         return self.model.inertia(q, self._full(theta))
+
+    def kinetic_energy(self, q, dq, theta=None):
+        return self.model.kinetic_energy(q, dq, self._full(theta))
+
+    def torque(self, q, dq, v, a, theta=None):
+        """Y_base(q, dq, v, a) theta_base, in one Newton-Euler pass of the full model."""
+        return self.model.torque(q, dq, v, a, self._full(theta))
 
     def coriolis(self, q, dq, theta=None):
         return self.model.coriolis(q, dq, self._full(theta))

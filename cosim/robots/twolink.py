@@ -8,7 +8,9 @@ Horizontal plane, so g = 0. In the parameters a = (a1, a2, a3, a4) of Property 3
 This C is the Christoffel one (eq. 18): dD/dt - 2C is skew. Written with scalars, not numpy
 matrix calls, because the controller evaluates it every step and 2 x 2 numpy calls cost more than
 the arithmetic; the scalars are Python floats (``tolist``), as arithmetic on numpy scalars costs
-several times more (the same IEEE operations, so the same numbers).
+several times more (the same IEEE operations, so the same numbers). Each result is built by one
+``np.array`` call on a flat list (a nested list costs more to convert), and the true a1..a4 are
+kept as floats: a numpy call costs some 3,000 instructions here, a float operation some 30.
 """
 
 from __future__ import annotations
@@ -55,16 +57,38 @@ class SlotineLi2Link:
     def __post_init__(self) -> None:
         self.theta = self.params.a()
 
+    @property
+    def theta(self) -> np.ndarray:
+        """The true a1..a4 (read-only; assign a new vector to change them)."""
+        return self._theta
+
+    @theta.setter
+    def theta(self, value) -> None:
+        self._theta = np.array(value, dtype=float)
+        self._theta.flags.writeable = False
+        self._theta_l = self._theta.tolist()
+
     def _a(self, theta) -> list[float]:
         """a1..a4 as Python floats (the true ones when theta is None)."""
-        return (self.theta if theta is None else np.asarray(theta, dtype=float)).tolist()
+        return self._theta_l if theta is None else np.asarray(theta, dtype=float).tolist()
 
     def inertia(self, q, theta=None):
         a1, a2, a3, a4 = self._a(theta)
         q2 = float(q[1])
         c2, s2 = math.cos(q2), math.sin(q2)
         d12 = a2 + a3 * c2 + a4 * s2
-        return np.array([[a1 + 2.0 * a3 * c2 + 2.0 * a4 * s2, d12], [d12, a2]])
+        D = np.array([a1 + 2.0 * a3 * c2 + 2.0 * a4 * s2, d12, d12, a2])
+        D.shape = (2, 2)
+        return D
+
+    def kinetic_energy(self, q, dq, theta=None) -> float:
+        """1/2 dq^T D(q) dq (eq. 27; a law's 1/2 r^T D r, eq. 86), on floats."""
+        a1, a2, a3, a4 = self._a(theta)
+        q2 = float(q[1])
+        c2, s2 = math.cos(q2), math.sin(q2)
+        d12 = a2 + a3 * c2 + a4 * s2
+        x1, x2 = dq.tolist()
+        return 0.5 * (x1 * ((a1 + 2.0 * a3 * c2 + 2.0 * a4 * s2) * x1 + d12 * x2) + x2 * (d12 * x1 + a2 * x2))
 
     def coriolis(self, q, dq, theta=None):
         _, _, a3, a4 = self._a(theta)
@@ -76,8 +100,21 @@ class SlotineLi2Link:
     def gravity(self, q, theta=None):
         return np.zeros(2)
 
+    def torque(self, q, dq, v, a, theta=None):
+        """D(q) a + C(q, dq) v = Y(q, dq, v, a) theta (eq. 96), on floats without forming Y."""
+        a1, a2, a3, a4 = self._a(theta)
+        q2 = float(q[1])
+        c2, s2 = math.cos(q2), math.sin(q2)
+        d12 = a2 + a3 * c2 + a4 * s2
+        h = a3 * s2 - a4 * c2
+        dq1, dq2 = dq.tolist()
+        v1, v2 = v.tolist()
+        x1, x2 = a.tolist()
+        return np.array([(a1 + 2.0 * a3 * c2 + 2.0 * a4 * s2) * x1 + d12 * x2 - h * (dq2 * v1 + (dq1 + dq2) * v2),
+                         d12 * x1 + a2 * x2 + h * dq1 * v1])
+
     def inverse_dynamics(self, q, dq, ddq, theta=None):
-        return self.regressor(q, dq, dq, ddq).dot(self.theta if theta is None else theta)
+        return self.torque(q, dq, dq, ddq, theta)
 
     def forward_dynamics(self, q, dq, tau, theta=None):
         """q'' = D^-1 (tau - C dq - g), by Cramer's rule on the 2 x 2 system."""
@@ -104,10 +141,12 @@ class SlotineLi2Link:
         # C v = h * [-(dq2 v1 + (dq1 + dq2) v2), dq1 v1], h = a3 s2 - a4 c2
         cv1 = -(dq2 * v1 + (dq1 + dq2) * v2)
         cv2 = dq1 * v1
-        return np.array([
+        Y = np.array([
             a1_, a2_, 2.0 * c2 * a1_ + c2 * a2_ + s2 * cv1, 2.0 * s2 * a1_ + s2 * a2_ - c2 * cv1,
             0.0, a1_ + a2_, c2 * a1_ + s2 * cv2, s2 * a1_ - c2 * cv2,
-        ]).reshape(2, 4)
+        ])
+        Y.shape = (2, 4)
+        return Y
 
     # Drawing only: link 2 is drawn to its tip at twice its centre of mass distance, along the
     # offset angle delta_e of the end effector's centre of mass.
