@@ -48,8 +48,8 @@ class Signals:
     __slots__ = ("t", "q", "dq", "ddq", "q_d", "dq_d", "ddq_d", "e", "de")
 
 
-class Law(NamedTuple):
-    """What an adaptive law computes at one instant.
+class LawTerms(NamedTuple):
+    """What an adaptive law computes at one instant (built by :func:`Law`).
 
     tau : the joint torques.
     rho : the driving term of the update, theta_hat' = Gamma^-1 rho (eq. 97: rho = -Y^T r).
@@ -64,6 +64,17 @@ class Law(NamedTuple):
     err: np.ndarray | None = None
     V: float = 0.0
     dx: dict[str, np.ndarray] | None = None
+
+
+_tuple_new = tuple.__new__
+
+
+def Law(tau: np.ndarray, rho: np.ndarray, err: np.ndarray | None = None, V: float = 0.0,
+        dx: dict[str, np.ndarray] | None = None) -> LawTerms:
+    """A law's :class:`LawTerms`. A function, not the class: calling a NamedTuple class with
+    keywords builds a dict for its __new__ (some 5,000 instructions, every step); this builds the
+    same tuple for half of it."""
+    return _tuple_new(LawTerms, (tau, rho, err, V, dx))
 
 
 def resolve_gain(name: str, value: np.ndarray, n: int, what: str, *, psd: bool = False) -> np.ndarray:
@@ -276,7 +287,7 @@ class AdaptiveController(TrackingController):
         self._plain = (P.update_period == 1 and not self._robust and not self._box and not self._constrained
                        and type(self).adaptation_gain is AdaptiveController.adaptation_gain
                        and type(self).rate_of is AdaptiveController.rate_of)
-        self._law_cache: tuple[float, Law, np.ndarray] | None = None
+        self._law_cache: tuple[float, LawTerms, np.ndarray] | None = None
         self._no_dth = np.zeros(p)   # theta_hat's increment between the steps of a discrete update
         self._rate_cache: tuple | None = None
         self._k = 0
@@ -288,7 +299,7 @@ class AdaptiveController(TrackingController):
         """The law's extra states at t0, from the first measurements (none by default)."""
         return {}
 
-    def law(self, t: float, s: Signals, theta_hat: np.ndarray) -> Law:
+    def law(self, t: float, s: Signals, theta_hat: np.ndarray) -> LawTerms:
         raise NotImplementedError(f"{type(self).__name__}.law")
 
     def constraint(self, theta: np.ndarray) -> tuple[float, np.ndarray] | None:
@@ -352,7 +363,7 @@ class AdaptiveController(TrackingController):
         self._vals[self._out_slice] = self.output(t, self.x, u)
 
     # -- the block --------------------------------------------------------------------------------
-    def _evaluate(self, t: float, x: np.ndarray, u: tuple) -> tuple[Law, np.ndarray]:
+    def _evaluate(self, t: float, x: np.ndarray, u: tuple) -> tuple[LawTerms, np.ndarray]:
         s = self.signals(t, u)
         th = x[:self.p] if self._layout else x   # theta_hat is all of x without extra states
         if self._layout:
@@ -419,7 +430,7 @@ class AdaptiveController(TrackingController):
             np.clip(x[:self.p], self.theta_min, self.theta_max, out=x[:self.p])
         return x
 
-    def rate_of(self, theta_hat: np.ndarray, L: Law) -> np.ndarray:
+    def rate_of(self, theta_hat: np.ndarray, L: LawTerms) -> np.ndarray:
         """theta_hat' from the law's driving term, with the robust modifications and projection.
 
         Kept for the step: a law that needs theta_hat' itself (middleton_goodwin) calls this in
@@ -433,7 +444,7 @@ class AdaptiveController(TrackingController):
         self._rate_cache = (L.rho, L.err, G, key, rate)   # holding rho keeps its id unique
         return rate
 
-    def _rate(self, theta_hat: np.ndarray, L: Law, G: np.ndarray) -> np.ndarray:
+    def _rate(self, theta_hat: np.ndarray, L: LawTerms, G: np.ndarray) -> np.ndarray:
         P = self.params
         rho = L.rho
         if self._robust:

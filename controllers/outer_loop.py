@@ -88,6 +88,10 @@ class OuterLoop:
         self.k, self.A, self.B, self.C, self.D = k, A, B, C, D
         self.ns = A.shape[0]
         self._k = bool(np.any(k))   # the terms that are zero by construction are skipped per step
+        # Diagonal k and D (decided once) act as elementwise products: the same numbers as the
+        # matrix products (the off-diagonal zeros add nothing), one cheaper numpy call each.
+        diag = all(np.array_equal(M, np.diag(np.diag(M))) for M in (k, D))
+        self._kd, self._Dd = (np.diag(k).copy(), np.diag(D).copy()) if diag else (None, None)
 
     @classmethod
     def from_spec(cls, spec: Any, n: int, field: str, *, derivative: bool = False) -> "OuterLoop":
@@ -137,6 +141,8 @@ class OuterLoop:
 
     def y(self, x: np.ndarray, e: np.ndarray, de: np.ndarray) -> np.ndarray:
         """G(s) e."""
+        if self._Dd is not None and not self.ns:   # a static diagonal G: k e' + D e
+            return self._kd * de + self._Dd * e if self._k else self._Dd * e
         if self._k and self.ns:
             return self.k.dot(de) + self.C.dot(x) + self.D.dot(e)
         if self._k:
@@ -145,7 +151,9 @@ class OuterLoop:
 
     def sy(self, x: np.ndarray, e: np.ndarray, de: np.ndarray) -> np.ndarray:
         """s G(s) e, for a proper G (k = 0): no q'' needed."""
-        return self.C.dot(self.A.dot(x) + self.B.dot(e)) + self.D.dot(de) if self.ns else self.D.dot(de)
+        if not self.ns:
+            return self._Dd * de if self._Dd is not None else self.D.dot(de)
+        return self.C.dot(self.A.dot(x) + self.B.dot(e)) + self.D.dot(de)
 
     def frequency_response(self, w: np.ndarray) -> np.ndarray:
         """G(jw) without the k s part, n x n for each w."""
