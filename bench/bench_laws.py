@@ -16,9 +16,14 @@ Under load even CPU time varies by up to 2x from one run to the next. Instructio
 run a scenario for two end times under ``valgrind --tool=callgrind`` and divide the difference of
 the totals by the difference of the step counts (``cosim.run(scn, t_end=T, log=False)`` with
 T = 0.2 and 1.2 s gives the instructions of 1000 steps; ``callgrind_annotate`` splits them by
-library). Slotine-Li on the two-link FMU, no log: about 215,000 instructions a step, of which
-numpy 80,000, the interpreter 73,000, the FMU's own code 13,000 (+ 6,000 in libm), ctypes and
-libffi 8,000: the numpy calls on 2- and 4-vectors, not the plant, are most of the cost.
+library). Slotine-Li on the two-link FMU, no log: about 186,000 instructions a step (215,000
+before the models' and the base's float paths), of which the controller block's io + advance
+98,000 (128,000 before), the FMU's own code 13,000 (+ 6,000 in libm), ctypes and libffi 8,000:
+the numpy calls on 2- and 4-vectors, not the plant, are most of the cost. A numpy call costs
+some 3,500 instructions whatever the size (a ufunc 3,500, ``.dot`` 4,200, building an array
+from a list 3,000-5,000), a float operation some 120: the law's ten numpy calls (v, a, r, Y
+theta_hat - K_D r, -Y^T r) are 38,000 by themselves, the hand-written numpy floor 101,000 and
+the floats floor 36,000.
 """
 
 from __future__ import annotations
