@@ -408,15 +408,18 @@ class AdaptiveController(TrackingController):
             if hG is None or hG[0] != h:   # h Gamma^-1 (its diagonal when Gamma^-1 is diagonal), once per h
                 self._hG = hG = (h, h * (self._Gi_diag if self._diag_G else self.Gamma_inv))
             return x + (hG[1] * L.rho if self._diag_G else hG[1].dot(L.rho))
-        m = self.params.update_period
-        k, self._k = self._k, self._k + 1
-        step = m == 1 or k % m == 0
-        if step:
-            dth = (h * m) * self.rate_of(x[:self.p], L)
-        elif not self._layout and not L.dx:
-            return x
+        if self._plain:   # with extra states: h Gamma^-1 rho, the numbers of rate_of without its cache
+            dth = h * (self._Gi_diag * L.rho if self._diag_G else self.Gamma_inv.dot(L.rho))
+            k, self._k = self._k, self._k + 1
         else:
-            dth = self._no_dth
+            m = self.params.update_period
+            k, self._k = self._k, self._k + 1
+            if m == 1 or k % m == 0:
+                dth = (h * m) * self.rate_of(x[:self.p], L)
+            elif not self._layout and not L.dx:
+                return x
+            else:
+                dth = self._no_dth
         if self._layout or L.dx:   # one increment for the whole state: theta_hat, then each extra state
             dx = L.dx or {}
             unknown = dx.keys() - self._layout.keys() if k == 0 else ()   # a law's bug: checked once

@@ -92,6 +92,7 @@ class OuterLoop:
         # matrix products (the off-diagonal zeros add nothing), one cheaper numpy call each.
         diag = all(np.array_equal(M, np.diag(np.diag(M))) for M in (k, D))
         self._kd, self._Dd = (np.diag(k).copy(), np.diag(D).copy()) if diag else (None, None)
+        self._dx_cache: tuple | None = None
 
     @classmethod
     def from_spec(cls, spec: Any, n: int, field: str, *, derivative: bool = False) -> "OuterLoop":
@@ -153,7 +154,7 @@ class OuterLoop:
         """s G(s) e, for a proper G (k = 0): no q'' needed."""
         if not self.ns:
             return self._Dd * de if self._Dd is not None else self.D.dot(de)
-        return self.C.dot(self.A.dot(x) + self.B.dot(e)) + self.D.dot(de)
+        return self.C.dot(self.dx(x, e)) + self.D.dot(de)
 
     def frequency_response(self, w: np.ndarray) -> np.ndarray:
         """G(jw) without the k s part, n x n for each w."""
@@ -161,7 +162,14 @@ class OuterLoop:
         return np.array([self.C.dot(np.linalg.solve(1j * x * I - self.A, self.B)) + self.D for x in w])
 
     def dx(self, x: np.ndarray, e: np.ndarray) -> np.ndarray:
-        return self.A.dot(x) + self.B.dot(e)
+        """x' = A x + B e; kept for the same x and e (the objects): a law asks for s G(s) e, which
+        contains it, and then for x' itself."""
+        c = self._dx_cache
+        if c is not None and c[0] is x and c[1] is e:   # held here, so the ids are not reused
+            return c[2]
+        d = self.A.dot(x) + self.B.dot(e)
+        self._dx_cache = (x, e, d)
+        return d
 
     def closed_loop(self, order: int) -> np.ndarray:
         """The matrix of (s^order I + G(s)) e = 0 in (e, .., e^(order-1), x): order 2 for
