@@ -193,10 +193,13 @@ class States:
 
     def __init__(self, layout: dict[str, tuple[slice, tuple[int, ...]]]) -> None:
         self._layout = layout
+        # a vector state is its slice as it is (no reshape call a step); others take their shape
+        self._views = [(k, sl, None if shape == (sl.stop - sl.start,) else shape)
+                       for k, (sl, shape) in layout.items()]
 
     def bind(self, x: np.ndarray) -> "States":
-        for k, (sl, shape) in self._layout.items():
-            setattr(self, k, x[sl].reshape(shape))
+        for k, sl, shape in self._views:
+            setattr(self, k, x[sl] if shape is None else x[sl].reshape(shape))
         return self
 
 
