@@ -48,8 +48,8 @@ class Signals:
     __slots__ = ("t", "q", "dq", "ddq", "q_d", "dq_d", "ddq_d", "e", "de")
 
 
-class Law(NamedTuple):
-    """What an adaptive law computes at one instant.
+class LawTerms(NamedTuple):
+    """What an adaptive law computes at one instant (built by :func:`Law`).
 
     tau : the joint torques.
     rho : the driving term of the update, theta_hat' = Gamma^-1 rho (eq. 97: rho = -Y^T r).
@@ -64,6 +64,17 @@ class Law(NamedTuple):
     err: np.ndarray | None = None
     V: float = 0.0
     dx: dict[str, np.ndarray] | None = None
+
+
+_tuple_new = tuple.__new__
+
+
+def Law(tau: np.ndarray, rho: np.ndarray, err: np.ndarray | None = None, V: float = 0.0,
+        dx: dict[str, np.ndarray] | None = None) -> LawTerms:
+    """A law's :class:`LawTerms`. A function, not the class: calling a NamedTuple class with
+    keywords builds a dict for its __new__ (some 5,000 instructions, every step); this builds the
+    same tuple for half of it."""
+    return _tuple_new(LawTerms, (tau, rho, err, V, dx))
 
 
 def resolve_gain(name: str, value: np.ndarray, n: int, what: str, *, psd: bool = False) -> np.ndarray:
@@ -159,12 +170,13 @@ class TrackingController(PythonBlock):
     def signals(self, t: float, u: tuple) -> Signals:
         s = self.s
         if self._ddq:
-            s.q, s.dq, s.ddq, s.q_d, s.dq_d, s.ddq_d = u
+            q, dq, s.ddq, q_d, dq_d, ddq_d = u
         else:
-            s.q, s.dq, s.q_d, s.dq_d, s.ddq_d = u
+            q, dq, q_d, dq_d, ddq_d = u
+        s.q, s.dq, s.q_d, s.dq_d, s.ddq_d = q, dq, q_d, dq_d, ddq_d
         s.t = t
-        s.e = s.q - s.q_d
-        s.de = s.dq - s.dq_d
+        s.e = q - q_d
+        s.de = dq - dq_d
         return s
 
     def output(self, t, x, u):
@@ -181,10 +193,13 @@ class States:
 
     def __init__(self, layout: dict[str, tuple[slice, tuple[int, ...]]]) -> None:
         self._layout = layout
+        # a vector state is its slice as it is (no reshape call a step); others take their shape
+        self._views = [(k, sl, None if shape == (sl.stop - sl.start,) else shape)
+                       for k, (sl, shape) in layout.items()]
 
     def bind(self, x: np.ndarray) -> "States":
-        for k, (sl, shape) in self._layout.items():
-            setattr(self, k, x[sl].reshape(shape))
+        for k, sl, shape in self._views:
+            setattr(self, k, x[sl] if shape is None else x[sl].reshape(shape))
         return self
 
 
@@ -244,6 +259,8 @@ class AdaptiveController(TrackingController):
         # (Gamma = pinv(Gamma_inv) is diagonal exactly when Gamma_inv is)
         self._Gamma_diag = np.diag(self.Gamma).tolist() if self._diag_G else None
         self._theta_list = self.theta.tolist()
+        self._Gi_diag = np.diag(self.Gamma_inv).copy() if self._diag_G else None
+        self._hG: tuple[float, np.ndarray] | None = None   # (h, h Gamma^-1), for the plain update
         if P.update_period < 1:
             raise ValueError(f"update_period must be a positive integer (steps), got {P.update_period}")
         for k in ("sigma", "sigma0", "dead_zone"):
@@ -273,7 +290,7 @@ class AdaptiveController(TrackingController):
         self._plain = (P.update_period == 1 and not self._robust and not self._box and not self._constrained
                        and type(self).adaptation_gain is AdaptiveController.adaptation_gain
                        and type(self).rate_of is AdaptiveController.rate_of)
-        self._law_cache: tuple[float, Law, np.ndarray] | None = None
+        self._law_cache: tuple[float, LawTerms, np.ndarray] | None = None
         self._no_dth = np.zeros(p)   # theta_hat's increment between the steps of a discrete update
         self._rate_cache: tuple | None = None
         self._k = 0
@@ -285,7 +302,7 @@ class AdaptiveController(TrackingController):
         """The law's extra states at t0, from the first measurements (none by default)."""
         return {}
 
-    def law(self, t: float, s: Signals, theta_hat: np.ndarray) -> Law:
+    def law(self, t: float, s: Signals, theta_hat: np.ndarray) -> LawTerms:
         raise NotImplementedError(f"{type(self).__name__}.law")
 
     def constraint(self, theta: np.ndarray) -> tuple[float, np.ndarray] | None:
@@ -302,9 +319,12 @@ class AdaptiveController(TrackingController):
 
     def V_theta(self, theta_hat: np.ndarray) -> float:
         g = self._Gamma_diag
-        if g is not None:   # sum_i Gamma_ii tt_i^2 on floats
-            tt = [a - b for a, b in zip(theta_hat.tolist(), self._theta_list)]
-            return self.V_theta_scale * sum([d * (gi * d) for gi, d in zip(g, tt)])
+        if g is not None:   # sum_i Gamma_ii tt_i^2 on floats (a plain loop: cheaper than map or numpy)
+            v = 0.0
+            for x, th, gi in zip(theta_hat.tolist(), self._theta_list, g):
+                d = x - th
+                v += d * (gi * d)
+            return self.V_theta_scale * v
         tt = theta_hat - self.theta
         return self.V_theta_scale * float(tt.dot(self.Gamma.dot(tt)))
 
@@ -346,9 +366,9 @@ class AdaptiveController(TrackingController):
         self._vals[self._out_slice] = self.output(t, self.x, u)
 
     # -- the block --------------------------------------------------------------------------------
-    def _evaluate(self, t: float, x: np.ndarray, u: tuple) -> tuple[Law, np.ndarray]:
+    def _evaluate(self, t: float, x: np.ndarray, u: tuple) -> tuple[LawTerms, np.ndarray]:
         s = self.signals(t, u)
-        th = x[:self.p]
+        th = x[:self.p] if self._layout else x   # theta_hat is all of x without extra states
         if self._layout:
             self.state.bind(x)
         L = self.law(t, s, th)
@@ -387,16 +407,22 @@ class AdaptiveController(TrackingController):
         L = c[1] if c is not None and c[0] == t else self._evaluate(t, x, u)[0]
         if self._plain and not self._layout and not L.dx:
             self._k += 1
-            return x + h * self.Gamma_inv.dot(L.rho)
-        m = self.params.update_period
-        k, self._k = self._k, self._k + 1
-        step = m == 1 or k % m == 0
-        if step:
-            dth = (h * m) * self.rate_of(x[:self.p], L)
-        elif not self._layout and not L.dx:
-            return x
+            hG = self._hG
+            if hG is None or hG[0] != h:   # h Gamma^-1 (its diagonal when Gamma^-1 is diagonal), once per h
+                self._hG = hG = (h, h * (self._Gi_diag if self._diag_G else self.Gamma_inv))
+            return x + (hG[1] * L.rho if self._diag_G else hG[1].dot(L.rho))
+        if self._plain:   # with extra states: h Gamma^-1 rho, the numbers of rate_of without its cache
+            dth = h * (self._Gi_diag * L.rho if self._diag_G else self.Gamma_inv.dot(L.rho))
+            k, self._k = self._k, self._k + 1
         else:
-            dth = self._no_dth
+            m = self.params.update_period
+            k, self._k = self._k, self._k + 1
+            if m == 1 or k % m == 0:
+                dth = (h * m) * self.rate_of(x[:self.p], L)
+            elif not self._layout and not L.dx:
+                return x
+            else:
+                dth = self._no_dth
         if self._layout or L.dx:   # one increment for the whole state: theta_hat, then each extra state
             dx = L.dx or {}
             unknown = dx.keys() - self._layout.keys() if k == 0 else ()   # a law's bug: checked once
@@ -410,7 +436,7 @@ class AdaptiveController(TrackingController):
             np.clip(x[:self.p], self.theta_min, self.theta_max, out=x[:self.p])
         return x
 
-    def rate_of(self, theta_hat: np.ndarray, L: Law) -> np.ndarray:
+    def rate_of(self, theta_hat: np.ndarray, L: LawTerms) -> np.ndarray:
         """theta_hat' from the law's driving term, with the robust modifications and projection.
 
         Kept for the step: a law that needs theta_hat' itself (middleton_goodwin) calls this in
@@ -424,7 +450,7 @@ class AdaptiveController(TrackingController):
         self._rate_cache = (L.rho, L.err, G, key, rate)   # holding rho keeps its id unique
         return rate
 
-    def _rate(self, theta_hat: np.ndarray, L: Law, G: np.ndarray) -> np.ndarray:
+    def _rate(self, theta_hat: np.ndarray, L: LawTerms, G: np.ndarray) -> np.ndarray:
         P = self.params
         rho = L.rho
         if self._robust:
@@ -453,6 +479,32 @@ class AdaptiveController(TrackingController):
                     c = min(1.0, g / self.projection_delta)
                     rate = rate - c * Gdg * (gr / float(dg.dot(Gdg)))
         return rate
+
+
+class ErrorQuadratic:
+    """x^T P x with x = (e, e'), P (2n x 2n) fixed: the outer loop's part of a Lyapunov function.
+
+    Decided once: when the four n x n blocks of P are diagonal (eq. 50 with diagonal gains), the
+    sum sum_i P11_i e_i^2 + 2 P12_i e_i e'_i + P22_i e'_i^2 on Python floats, which costs less
+    than the concatenation and two products of the plain form (some 3,000 instructions a numpy
+    call); otherwise that plain form."""
+
+    def __init__(self, P: np.ndarray) -> None:
+        self.P = P
+        n = len(P) // 2
+        blocks = (P[:n, :n], P[:n, n:], P[n:, n:])
+        self._diag = (len(P) == 2 * n and np.array_equal(P[n:, :n], P[:n, n:].T)
+                      and all(np.array_equal(B, np.diag(np.diag(B))) for B in blocks))
+        self._rows = list(zip(*(np.diag(B).tolist() for B in blocks))) if self._diag else None
+
+    def __call__(self, e: np.ndarray, de: np.ndarray) -> float:
+        if self._rows is not None:
+            v = 0.0
+            for (p11, p12, p22), x, dx in zip(self._rows, e.tolist(), de.tolist()):
+                v += x * (p11 * x + p12 * dx) + dx * (p12 * x + p22 * dx)
+            return v
+        x = np.concatenate((e, de))
+        return float(x.dot(self.P.dot(x)))
 
 
 def lyapunov_P(K_p: np.ndarray, K_v: np.ndarray, lambda_P: np.ndarray) -> np.ndarray:

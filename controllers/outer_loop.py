@@ -88,6 +88,11 @@ class OuterLoop:
         self.k, self.A, self.B, self.C, self.D = k, A, B, C, D
         self.ns = A.shape[0]
         self._k = bool(np.any(k))   # the terms that are zero by construction are skipped per step
+        # Diagonal k and D (decided once) act as elementwise products: the same numbers as the
+        # matrix products (the off-diagonal zeros add nothing), one cheaper numpy call each.
+        diag = all(np.array_equal(M, np.diag(np.diag(M))) for M in (k, D))
+        self._kd, self._Dd = (np.diag(k).copy(), np.diag(D).copy()) if diag else (None, None)
+        self._dx_cache: tuple | None = None
 
     @classmethod
     def from_spec(cls, spec: Any, n: int, field: str, *, derivative: bool = False) -> "OuterLoop":
@@ -137,6 +142,8 @@ class OuterLoop:
 
     def y(self, x: np.ndarray, e: np.ndarray, de: np.ndarray) -> np.ndarray:
         """G(s) e."""
+        if self._Dd is not None and not self.ns:   # a static diagonal G: k e' + D e
+            return self._kd * de + self._Dd * e if self._k else self._Dd * e
         if self._k and self.ns:
             return self.k.dot(de) + self.C.dot(x) + self.D.dot(e)
         if self._k:
@@ -145,7 +152,9 @@ class OuterLoop:
 
     def sy(self, x: np.ndarray, e: np.ndarray, de: np.ndarray) -> np.ndarray:
         """s G(s) e, for a proper G (k = 0): no q'' needed."""
-        return self.C.dot(self.A.dot(x) + self.B.dot(e)) + self.D.dot(de) if self.ns else self.D.dot(de)
+        if not self.ns:
+            return self._Dd * de if self._Dd is not None else self.D.dot(de)
+        return self.C.dot(self.dx(x, e)) + self.D.dot(de)
 
     def frequency_response(self, w: np.ndarray) -> np.ndarray:
         """G(jw) without the k s part, n x n for each w."""
@@ -153,7 +162,14 @@ class OuterLoop:
         return np.array([self.C.dot(np.linalg.solve(1j * x * I - self.A, self.B)) + self.D for x in w])
 
     def dx(self, x: np.ndarray, e: np.ndarray) -> np.ndarray:
-        return self.A.dot(x) + self.B.dot(e)
+        """x' = A x + B e; kept for the same x and e (the objects): a law asks for s G(s) e, which
+        contains it, and then for x' itself."""
+        c = self._dx_cache
+        if c is not None and c[0] is x and c[1] is e:   # held here, so the ids are not reused
+            return c[2]
+        d = self.A.dot(x) + self.B.dot(e)
+        self._dx_cache = (x, e, d)
+        return d
 
     def closed_loop(self, order: int) -> np.ndarray:
         """The matrix of (s^order I + G(s)) e = 0 in (e, .., e^(order-1), x): order 2 for
