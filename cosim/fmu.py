@@ -667,14 +667,15 @@ class FMUBlock(Block):
                 if st > 1:
                     fail(fname, st, t)
 
-        def copy_in(t):
-            for dst, s in in_pairs:
-                dst[:] = vals[s]
         if len(in_pairs) == 1:   # one input port (the arms' tau): no loop
             (dst1, s1), = in_pairs
 
             def copy_in(t):
                 dst1[:] = vals[s1]
+        else:
+            def copy_in(t):
+                for dst, s in in_pairs:
+                    dst[:] = vals[s]
 
         if nvr_in and not others:
             def io(t):
