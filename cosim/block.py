@@ -276,10 +276,12 @@ class PythonBlock(Block):
         self.u = tuple(np.zeros(p.size) for p in self.inputs)
         self._t0 = t0
         self._rows: list = []
-        self._row_t = np.zeros(0)
+        self._row_t: list[float] = []
         self._i = 0
         self._batched = (not self.inputs and not self._has_x and self.comm_step is not None
                          and type(self).output_batch is not PythonBlock.output_batch)
+        if self._batched and type(self).refresh is PythonBlock.refresh:
+            self.refresh = self._refresh_batched  # type: ignore[method-assign]
         self._write(t0)
 
     def _fill(self, t: float) -> bool:
@@ -295,7 +297,7 @@ class PythonBlock(Block):
             self._batched = False
             return False
         self._rows = list(zip(*(list(np.ascontiguousarray(y, dtype=float)) for y in ys)))
-        self._row_t = times
+        self._row_t = times.tolist()  # floats: compared with the master's t at every step
         self._i = 0
         return True
 
@@ -337,14 +339,17 @@ class PythonBlock(Block):
         return bool(self._has_x)
 
     def refresh(self, t: float) -> None:
-        if self._batched:
-            i = self._i
-            if i < len(self._rows) and self._row_t[i] == t or self._fill(t):
-                i = self._i
-                self._vals[self._out_slice] = self._rows[i]
-                self._i = i + 1
-                return
         if self._has_state:
+            self._vals[self._out_slice] = self.output(t, self.x, self.u)
+
+    def _refresh_batched(self, t: float) -> None:
+        """refresh() of a source that computes its outputs BATCH steps ahead (set at start)."""
+        i = self._i
+        if self._batched and (i < len(self._row_t) and self._row_t[i] == t or self._fill(t)):
+            i = self._i
+            self._vals[self._out_slice] = self._rows[i]
+            self._i = i + 1
+        elif self._has_state:
             self._vals[self._out_slice] = self.output(t, self.x, self.u)
 
     def io(self, t: float) -> None:

@@ -78,6 +78,12 @@ class Recorder:
     A sink has ``write(t: (N,), data: (N, W))``; memory does not grow with the
     run unless a sink keeps the chunks (the in-memory result does; the Rerun log and the metrics do
     not).
+
+    The master records a row as its time in ``times`` and its values, packed by :meth:`packer`,
+    in ``packed``; they are unpacked into ``t`` and ``data`` only when something reads them (a
+    scan of the monitors, the bound, a flush). Packing the row's float arrays into one bytes
+    object costs about half of one np.concatenate into a row of ``data``, and it copies the
+    values at once, like the concatenate: a block may reuse its arrays after the row.
     """
 
     def __init__(self, names: Sequence[str], sizes: Sequence[int], sinks: Sequence[Any], *,
@@ -89,7 +95,10 @@ class Recorder:
         self.chunk = int(chunk)
         self.t = np.empty(self.chunk)
         self.data = np.empty((self.chunk, max(self.width, 1)))
+        self.times: list[float] = [0.0] * self.chunk
+        self.packed: list[bytes | None] = [None] * self.chunk
         self.n = 0
+        self.unpacked = 0   # rows [0, unpacked) of the buffer are in t and data
         self.rows = 0
         # Monitors (cosim.monitors.Monitors) are checked on the rows as they are flushed, and
         # every scan_rows rows when one of them may halt the run; the master calls reached()
@@ -105,14 +114,48 @@ class Recorder:
         self.scan_rows = max(1, min(int(scan_rows), self.chunk)) if monitors.halts else self.chunk
         self.stop = self.scan_rows
 
+    def packer(self, values: Sequence[Any]) -> Callable[[Sequence[Any]], bytes]:
+        """The function that packs a row of ``values`` (one per signal, as they are now): the
+        bytes of float64 arrays joined, or, when one is not a contiguous float64 array of its
+        signal's size (a list, a view with strides, integers), :meth:`pack_any`."""
+        f8 = np.dtype(float)
+        exact = len(values) == len(self.sizes) and all(
+            isinstance(v, np.ndarray) and v.dtype == f8 and v.shape == (size,) and v.flags.c_contiguous
+            for v, size in zip(values, self.sizes))
+        return b"".join if exact else self.pack_any
+
+    def pack_any(self, values: Sequence[Any]) -> bytes:
+        """A row of any array-likes, converted to float as np.concatenate converts them."""
+        row = np.empty(self.width)
+        _concatenate(values, out=row)
+        return row.tobytes()
+
+    def _unpack(self) -> None:
+        """Copy the rows packed since the last call into ``t`` and ``data``."""
+        a, n = self.unpacked, self.n
+        if a >= n:
+            return
+        blob = b"".join(self.packed[a:n])
+        if len(blob) != (n - a) * 8 * self.width:  # an output changed its size or type midway
+            i = next(i for i in range(a, n) if len(self.packed[i]) != 8 * self.width)
+            raise CosimError(f"the row recorded at t = {self.times[i]:.6g} s has "
+                             f"{len(self.packed[i]) / 8:g} values instead of {self.width} "
+                             f"({', '.join(self.names)}): every output must stay a float array of its "
+                             f"port's size")
+        if self.width:
+            self.data[a:n].reshape(-1)[:] = np.frombuffer(blob)
+        self.t[a:n] = self.times[a:n]
+        self.unpacked = n
+
     def _scan(self) -> HaltedError | None:
         """Check the monitors on the rows not checked yet; a halt drops the rows after its row."""
         m, a, n = self.monitors, self.scanned, self.n
         if m is None or a >= n:
             return None
+        self._unpack()
         halt = m.scan(self.t[a:n], self.data[a:n, :self.width], self.halting)
         if halt is not None:
-            self.n = n = a + halt.row + 1
+            self.n = self.unpacked = n = a + halt.row + 1
         self.scanned = n
         return halt
 
@@ -153,6 +196,7 @@ class Recorder:
         n = self.n
         if not n or not self.width:
             return None
+        self._unpack()
         d = self.data[:n, :self.width]
         lim = bound if self.unbounded is None else np.where(self.unbounded, np.inf, bound)
         with np.errstate(invalid="ignore"):
@@ -170,6 +214,7 @@ class Recorder:
             halt = self._scan()
         n = self.n
         if n:
+            self._unpack()
             t, d = self.t[:n], self.data[:n, :self.width]
             hit = self.first_beyond(self.bound) if self.bound is not None else None
             if hit and halt is not None and hit[0] <= halt.time:
@@ -177,7 +222,7 @@ class Recorder:
             for s in self.sinks:
                 s.write(t, d)
             self.rows += n
-            self.n = self.scanned = 0
+            self.n = self.scanned = self.unpacked = 0
             if hit:
                 tb, sig, what = hit
                 b, p = sig.split(".", 1)
@@ -419,8 +464,8 @@ class Master:
             P = len(phases)
             phase = phases.__getitem__ if P <= self.MAX_PHASES else self._phase
             if recorder is not None:
-                rows = [recorder.data[i, :recorder.width] for i in range(recorder.chunk)]
-                rec_t = recorder.t
+                rec_times, rec_packed = recorder.times, recorder.packed
+                pack = recorder.packer(rec_get(vals))
                 rec_stop = recorder.stop
             # stop a blown-up loop within 0.1 s of simulated time (the exact time comes from the rows)
             check_every = max(1, min(check_every, int(0.1 / h)))
@@ -438,8 +483,11 @@ class Master:
                             f(t)
                         if recorder is not None and (k % record_every == 0 or k == n_steps):
                             i = recorder.n
-                            rec_t[i] = t
-                            _concatenate(rec_get(vals), out=rows[i])
+                            rec_times[i] = t
+                            try:
+                                rec_packed[i] = pack(rec_get(vals))
+                            except (TypeError, ValueError, BufferError):  # an output became a list, a strided view
+                                rec_packed[i] = recorder.pack_any(rec_get(vals))
                             recorder.n = i = i + 1
                             if i == rec_stop:
                                 rec_stop = recorder.reached()
