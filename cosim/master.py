@@ -432,8 +432,7 @@ class Master:
         if recorder is not None:
             slots = [self.slot[tuple(n.split(".", 1))] for n in recorder.names]
             rec_get = itemgetter(*slots) if len(slots) > 1 else (lambda v, s=slots[0]: (v[s],))
-        check_slots = [(i, diverge_bound if self._port_of_slot(i).bounded else math.inf)
-                       for i in range(self.n_outputs)]
+        check_slots = self._check_slots(diverge_bound)
         stop = guard.STOP
         clock = _time.monotonic
         wall0 = _time.perf_counter()
@@ -470,6 +469,8 @@ class Master:
             # stop a blown-up loop within 0.1 s of simulated time (the exact time comes from the rows)
             check_every = max(1, min(check_every, int(0.1 / h)))
             next_check = 0
+            # the steps recorded: every record_every-th and the last one
+            next_rec = 0 if recorder is not None else n_steps + 1
             progress_every = (max(1, min(n_steps // 200 + 1, int(0.05 / h) + 1)) if progress
                               else n_steps + 1)
             next_progress = progress_every
@@ -481,7 +482,8 @@ class Master:
                         io_j, adv_j, ref_j = phase(k % P)
                         for f in io_j:
                             f(t)
-                        if recorder is not None and (k % record_every == 0 or k == n_steps):
+                        if k >= next_rec:
+                            next_rec = min(k + record_every - k % record_every, n_steps)
                             i = recorder.n
                             rec_times[i] = t
                             try:
@@ -491,9 +493,9 @@ class Master:
                             recorder.n = i = i + 1
                             if i == rec_stop:
                                 rec_stop = recorder.reached()
-                        if k >= next_check or k == n_steps:
+                        if k >= next_check:
                             self._check(t, check_slots, diverge_bound)
-                            next_check = k + check_every
+                            next_check = min(k + check_every, n_steps)
                             if recorder is not None and clock() >= next_flush:
                                 next_flush = clock() + flush_interval  # from the send's start: no drift
                                 rec_stop = recorder.send()
@@ -762,8 +764,24 @@ class Master:
         b, p = self._key_of_slot(i)
         return self.by_name[b].out_port(p)
 
-    def _check(self, t: float, slots, bound: float) -> None:
+    def _check_slots(self, bound: float) -> tuple[list[tuple[int, float]], Any, np.ndarray]:
+        """What :meth:`_check` needs: (slot, bound) per output, the getter of every output and
+        the bound per value (inf for a port exempt from it)."""
+        slots = [(i, bound if self._port_of_slot(i).bounded else math.inf) for i in range(self.n_outputs)]
+        if not slots:
+            return slots, lambda vals: (), np.zeros(0)
+        get = itemgetter(*(s for s, _ in slots)) if len(slots) > 1 else (lambda vals: (vals[0],))
+        lims = np.concatenate([np.full(np.size(self.vals[s]), lim) for s, lim in slots])
+        return slots, get, lims
+
+    def _check(self, t: float, check, bound: float) -> None:
+        slots, get, lims = check
         vals = self.vals
+        try:  # every output at once; the loop below names the first one beyond the bound
+            if (np.abs(_concatenate(get(vals))) < lims).all():
+                return
+        except ValueError:  # an output changed its size: the loop below looks at each one
+            pass
         for s, lim in slots:
             m = np.max(np.abs(vals[s]))
             if not m < lim:
