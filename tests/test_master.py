@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from cosim.errors import AlgebraicLoopError, ConnectionError_, ScenarioError
+from cosim.errors import AlgebraicLoopError, ConnectionError_, CosimError, ScenarioError
+from cosim.block import Port, PythonBlock
 from cosim.master import Connection, Master, Recorder
 from cosim.results import MemorySink
 
@@ -172,3 +173,63 @@ def test_a_block_that_declares_no_feedthrough_is_ordered_as_if_it_had_all():
     assert m.by_name["g"].feedthrough_outputs == (0,)
     _, t, s = record(m, 1.0)
     np.testing.assert_allclose(s["g.y"][:, 0], 2.0 * t, rtol=0, atol=1e-12)
+
+
+class _Shapes(PythonBlock):
+    """Publishes its outputs as the arrays a block may hand over: a strided view, integers, a
+    buffer it overwrites at the next step (the recorder copies each row when it takes it)."""
+
+    inputs = (Port("u", 1),)
+    outputs = (Port("view", 2), Port("ints", 2), Port("reused", 2))
+    feedthrough = {"view": ("u",), "ints": ("u",), "reused": ("u",)}
+
+    def start(self, t0):
+        self._buf = np.zeros(2)
+        super().start(t0)
+
+    def output(self, t, x, u):
+        k = float(u[0][0])
+        self._buf[:] = (k, -k)   # the same array every step, overwritten
+        return (np.array([[k, 0.0], [2.0 * k, 0.0]])[:, 0], np.array([1, 2]) * round(k * 10),
+                self._buf)
+
+
+def test_recorded_rows_hold_each_output_as_it_was_at_its_step():
+    m = Master([Clock("clock"), _Shapes("s")], C("clock.t -> s.u"), 0.1)
+    stats, t, s = record(m, 1.0)
+    assert stats.status == "completed"
+    np.testing.assert_array_equal(s["s.view"], np.c_[t, 2.0 * t])
+    np.testing.assert_array_equal(s["s.ints"], np.c_[1, 2] * np.round(t * 10)[:, None])
+    np.testing.assert_array_equal(s["s.reused"], np.c_[t, -t])
+
+
+class _Reused(_Shapes):
+    outputs = (Port("reused", 2),)
+    feedthrough = {"reused": ("u",)}
+
+    def output(self, t, x, u):
+        return super().output(t, x, u)[2:]
+
+
+def test_a_reused_float_buffer_is_recorded_as_it_was_at_each_step():
+    # every output a contiguous float array: the recorder's fast packing (bytes joined)
+    m = Master([Clock("clock"), _Reused("s")], C("clock.t -> s.u"), 0.1)
+    _, t, s = record(m, 1.0)
+    np.testing.assert_array_equal(s["s.reused"], np.c_[t, -t])
+
+
+class _Grows(PythonBlock):
+    inputs = (Port("u", 1),)
+    outputs = (Port("y", 1),)
+    feedthrough = {"y": ("u",)}
+
+    def output(self, t, x, u):
+        return (np.zeros(1 if t < 0.25 else 2),)
+
+
+def test_an_output_that_changes_its_size_midway_is_an_error_naming_the_time():
+    m = Master([Clock("clock"), _Grows("g")], C("clock.t -> g.u"), 0.1)
+    sig = m.signals()
+    rec = Recorder([n for n, _ in sig], [p.size for _, p in sig], [MemorySink()], chunk=7)
+    with pytest.raises(CosimError, match=r"t = 0\.3 s.*float array of its port's size"):
+        m.run(1.0, recorder=rec)
