@@ -209,11 +209,13 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
         check_spawn()
     guard.scratch_dir()  # made now, so that the folders of killed runs are removed at this start
     from .log import process
-    # The log's writer process imports rerun while this one builds and simulates the run. A
-    # process that has rerun already (a notebook, a sweep's run forked from one) logs itself:
-    # a writer would import it a second time.
+    # `cosim run` starts the log's writer process first thing (process.prestart): it imports
+    # rerun while this process builds and simulates the run, so that the command's start-up is
+    # not that import. Without one (cosim.run from Python: a loop of runs, a notebook, a sweep),
+    # this process logs itself and imports rerun once: a writer per run would import it each time
+    # (0.7 s of the other core, and the run's wall time when the simulation is shorter).
     logged = do_log or spawn or connect
-    writer = process.LogProcess.take() if logged and "rerun" not in sys.modules else None
+    writer = process.LogProcess.take_started() if logged and "rerun" not in sys.modules else None
     process.discard_pending()
     try:
         with guard.signals():

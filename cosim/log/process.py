@@ -66,7 +66,7 @@ _pending: LogProcess | None = None
 
 
 def prestart() -> None:
-    """Start a writer now (the CLI's first step), for :meth:`LogProcess.take` to use."""
+    """Start a writer now (the CLI's first step), for :meth:`LogProcess.take_started` to use."""
     global _pending
     if _pending is None:
         _pending = LogProcess.start()
@@ -115,15 +115,15 @@ class LogProcess:
         return cls(proc)
 
     @classmethod
-    def take(cls) -> LogProcess:
-        """The writer :func:`prestart` started, or a new one."""
+    def take_started(cls) -> LogProcess | None:
+        """The writer :func:`prestart` started, if it is alive; else None."""
         global _pending
         w, _pending = _pending, None
         if w is not None and w._proc.poll() is None:
             return w
         if w is not None:
             w.close()
-        return cls.start()
+        return None
 
     # -- opening -----------------------------------------------------------------------------------
     def open(self, signals, *, layout=None, path=None, spawn: bool = False, connect: str | None = None,
