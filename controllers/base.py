@@ -407,12 +407,9 @@ class AdaptiveController(TrackingController):
         L = c[1] if c is not None and c[0] == t else self._evaluate(t, x, u)[0]
         if self._plain and not self._layout and not L.dx:
             self._k += 1
-            hG = self._hG
-            if hG is None or hG[0] != h:   # h Gamma^-1 (its diagonal when Gamma^-1 is diagonal), once per h
-                self._hG = hG = (h, h * (self._Gi_diag if self._diag_G else self.Gamma_inv))
-            return x + (hG[1] * L.rho if self._diag_G else hG[1].dot(L.rho))
-        if self._plain:   # with extra states: h Gamma^-1 rho, the numbers of rate_of without its cache
-            dth = h * (self._Gi_diag * L.rho if self._diag_G else self.Gamma_inv.dot(L.rho))
+            return x + self._h_gain_times(h, L.rho)
+        if self._plain:   # with extra states: h Gamma^-1 rho, without rate_of and its cache
+            dth = self._h_gain_times(h, L.rho)
             k, self._k = self._k, self._k + 1
         else:
             m = self.params.update_period
@@ -435,6 +432,14 @@ class AdaptiveController(TrackingController):
         if self._box:
             np.clip(x[:self.p], self.theta_min, self.theta_max, out=x[:self.p])
         return x
+
+    def _h_gain_times(self, h: float, rho: np.ndarray) -> np.ndarray:
+        """h Gamma^-1 rho for the plain update, with h Gamma^-1 (its diagonal when Gamma^-1 is
+        diagonal) computed once per step size."""
+        hG = self._hG
+        if hG is None or hG[0] != h:
+            self._hG = hG = (h, h * (self._Gi_diag if self._diag_G else self.Gamma_inv))
+        return hG[1] * rho if self._diag_G else hG[1].dot(rho)
 
     def rate_of(self, theta_hat: np.ndarray, L: LawTerms) -> np.ndarray:
         """theta_hat' from the law's driving term, with the robust modifications and projection.

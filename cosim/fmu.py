@@ -594,28 +594,24 @@ class FMUBlock(Block):
             ends = np.cumsum([v.size for v in views]).tolist()
             spans = [(s, slice(b - v.size, b)) for (s, v), b in zip(pairs, ends)]
             if api == real:
+                def publish(t):
+                    """The outputs the buffer holds (filled by get or by the step call)."""
+                    y = np_all.copy()
+                    for s, part in spans:
+                        vals[s] = y[part]
+
                 if v2:
                     def get(t):
                         st = get_f(c, vr, nvr, val)
                         if st > 1:
                             fail(fname, st, t)
-                        y = np_all.copy()
-                        for s, part in spans:
-                            vals[s] = y[part]
+                        publish(t)
                 else:
                     def get(t):
                         st = get_f(c, vr, nvr, val, n)
                         if st > 1:
                             fail(fname, st, t)
-                        y = np_all.copy()
-                        for s, part in spans:
-                            vals[s] = y[part]
-
-                def publish(t):
-                    """The outputs the buffer holds (filled by the step call), as get publishes them."""
-                    y = np_all.copy()
-                    for s, part in spans:
-                        vals[s] = y[part]
+                        publish(t)
                 get.publish, get.get_f, get.buffer = publish, get_f, (vr, nvr, val, n)
             else:
                 def get(t):
