@@ -41,6 +41,9 @@ from cosim.block import Port, PythonBlock, params_dataclass
 from cosim.params import Gain, ParamGain, Vector
 from cosim.robots.catalog import dynamics_model
 
+from . import _kernel
+from ._kernel import Kernel
+
 
 class Signals:
     """The measurements and references of one instant, by their names in the tutorial."""
@@ -101,6 +104,11 @@ def resolve_gain(name: str, value: np.ndarray, n: int, what: str, *, psd: bool =
     return M
 
 
+# the methods that define what a law computes: a subclass that overrides one needs its own twin
+_LAW_METHODS = ("law", "torque", "output", "derivative", "update", "setup", "initial_state",
+                "initial_states", "constraint", "adaptation_gain", "rate_of", "signals", "outer")
+
+
 class TrackingController(PythonBlock):
     """Base of every control law: named inputs, the robot model, checked gains; output ``tau``.
 
@@ -110,14 +118,18 @@ class TrackingController(PythonBlock):
     measures: ClassVar[tuple[str, ...]] = ("q", "dq")   # what the law needs from the plant
     PSD: ClassVar[tuple[str, ...]] = ()                  # gains that may be semi-definite (0)
     units: ClassVar[dict[str, str]] = {}                 # parameter units, for `cosim blocks`
+    kernel: ClassVar[Kernel | None] = None               # the law's compiled twin (controllers/_kernel.py)
 
     @params_dataclass
     class Params:
         model: str = "slotine_li_2link"
+        compiled: bool = True    # run the law's compiled twin per step when it has one (same numbers)
 
     def __init_subclass__(cls, **kw: Any) -> None:
         # A law writes `class Params(Base.Params): K_p: Gain = 100.0`; make it the frozen dataclass.
         super().__init_subclass__(**kw)
+        if "kernel" not in cls.__dict__ and any(k in cls.__dict__ for k in _LAW_METHODS):
+            cls.kernel = None   # a subclass that changes the law does not inherit the twin of its base
         P = cls.__dict__.get("Params")
         if P is not None and "__dataclass_fields__" not in P.__dict__:
             cls.Params = params_dataclass(P)
@@ -165,6 +177,23 @@ class TrackingController(PythonBlock):
 
     def torque(self, t: float, s: Signals) -> np.ndarray:
         raise NotImplementedError(f"{type(self).__name__}.torque")
+
+    def kernel_refusal(self) -> str | None:
+        """Why this block runs its Python law per step rather than its compiled twin (None: the
+        twin runs). A law whose twin lacks a feature of its Python form says so here."""
+        if self.kernel is None:
+            return "the law has no compiled twin"
+        if not self.params.compiled:
+            return "compiled = false"
+        return None
+
+    def start(self, t0: float) -> None:
+        _kernel.unbind(self)
+        super().start(t0)
+        why = self.kernel_refusal()
+        if why is None and self.comm_step and hasattr(self, "_get_u"):   # run by a master
+            why = _kernel.bind(self, self.kernel)
+        self.compiled_refusal = why   # None: the compiled twin runs
 
     # -- the block --------------------------------------------------------------------------------
     def signals(self, t: float, u: tuple) -> Signals:
@@ -347,8 +376,16 @@ class AdaptiveController(TrackingController):
     def start(self, t0: float) -> None:
         self._k = 0
         self._law_cache = self._rate_cache = None
-        super().start(t0)
         self._fresh = True
+        super().start(t0)
+
+    def kernel_refusal(self) -> str | None:
+        P = self.params
+        for on, what in ((P.update_period != 1, "update_period"), (self._pi, "the proportional-integral update"),
+                         (self._robust, "the robust modifications"), (self._box, "theta_min/theta_max")):
+            if on:
+                return f"{what}: only in the Python law"
+        return super().kernel_refusal()
 
     def get_state(self):   # for the master's rollback: the update counter is state too
         return super().get_state(), self._k, self._fresh

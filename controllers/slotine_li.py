@@ -22,7 +22,7 @@ from __future__ import annotations
 from cosim.params import Gain
 from cosim.registry import register
 
-from .base import AdaptiveController, Law
+from .base import AdaptiveController, Kernel, Law
 
 
 @register("slotine_li")
@@ -30,6 +30,7 @@ class SlotineLi(AdaptiveController):
     """Slotine-Li adaptive control, eqs. 94 and 97. Measures q, dq."""
 
     units = {"Lambda": "1/s", "K_D": "N.m.s/rad"}
+    kernel = Kernel("slotine_li", args=("Lambda", "K_D"))   # controllers/kernels/slotine_li.c
 
     class Params(AdaptiveController.Params):
         Lambda: Gain = 20.0

@@ -1,0 +1,253 @@
+"""A law's compiled twin (controllers/kernels/<name>.c, interface in kernels/law.h), bound per step.
+
+A law's Python file is the law; a twin is the same equations in C for the per-step path. The law
+names it with ``kernel = Kernel("slotine_li", args=("Lambda", "K_D"))``: the C file, and the
+block attributes its ``c->arg[i]`` (arrays) and ``c->k[i]`` (scalars) are, in that order. The
+block runs the twin in place of its ``io`` and ``advance`` when ``kernel_refusal()`` finds no
+reason not to (a feature only the Python law has, a model without a C form, ``compiled = false``);
+it gives the same outputs and states (tests/controllers/test_kernels.py). An instant at which the
+twin returns non-zero is computed by the Python law, which then reports what is wrong.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import warnings
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cosim.cbuild import FMUS_DIR, cached, compile_c, compiler, BASE_CFLAGS, LDLIBS
+from cosim.errors import BuildError
+
+KERNELS = Path(__file__).resolve().parent / "kernels"
+ARM_DIR = FMUS_DIR / "serial_arm"
+COMMON = FMUS_DIR / "common"
+MAX_ARGS = 16
+MODEL_TWOLINK, MODEL_SERIAL = 1, 2
+
+_D = ctypes.c_double
+_P = ctypes.c_void_p
+
+
+@dataclass(frozen=True)
+class Kernel:
+    """The twin of a law: ``controllers/kernels/<name>.c``; ``args``, ``scalars``: the block
+    attributes (or parameters) it reads, as ``c->arg[i]`` and ``c->k[i]``."""
+
+    name: str
+    args: tuple[str, ...] = ()
+    scalars: tuple[str, ...] = ()
+
+
+class LawModel(ctypes.Structure):
+    """Mirror of ``law_model`` (law.h)."""
+
+    _fields_ = [("kind", ctypes.c_int), ("n", ctypes.c_int), ("p", ctypes.c_int),
+                ("arm", _P), ("flags", ctypes.c_int), ("nfull", ctypes.c_int),
+                ("cols", _P), ("E", _P)]
+
+
+class LawBlock(ctypes.Structure):
+    """Mirror of ``law_block`` (law.h)."""
+
+    _fields_ = [("c", _P), ("h", _D), ("ux", _P), ("y", _P), ("dx", _P), ("x_next", _P),
+                ("nu", ctypes.c_int)]
+
+
+class LawCtx(ctypes.Structure):
+    """Mirror of ``law_ctx`` (law.h)."""
+
+    _fields_ = [("n", ctypes.c_int), ("p", ctypes.c_int), ("nx", ctypes.c_int),
+                ("has_ddq", ctypes.c_int), ("model", _P), ("theta", _P), ("Gamma_inv", _P),
+                ("Gamma", _P), ("V_theta_scale", _D), ("arg", _P * MAX_ARGS),
+                ("k", _D * MAX_ARGS)]
+
+
+@lru_cache(maxsize=None)
+def library(name: str) -> ctypes.CDLL:
+    """The twin ``kernels/<name>.c`` with law.c and the arm kernels, compiled (cached) and loaded."""
+    src = KERNELS / f"{name}.c"
+    if not src.is_file():
+        raise BuildError(f"no compiled twin {src} for the law '{name}'")
+    files = [src, KERNELS / "law.c"]
+    inputs = [*files, KERNELS / "law.h", ARM_DIR / "arm_dynamics.c", ARM_DIR / "arm_dynamics.h",
+              COMMON / "friction.h"]
+    cc = compiler(f"the compiled twin of the law '{name}'")
+    flags = (*BASE_CFLAGS, "-fno-math-errno")
+    path = cached(f"law_{name}", f"law_{name}.so", [" ".join(cc), " ".join(flags + LDLIBS)], inputs,
+                  lambda part: compile_c(cc, [*files, ARM_DIR / "arm_dynamics.c"], part,
+                                         what=f"the compiled twin of the law '{name}'",
+                                         include_dirs=(KERNELS, ARM_DIR, COMMON), cflags=flags))
+    lib = ctypes.CDLL(str(path))
+    lib.law_run.restype = ctypes.c_int
+    lib.law_run.argtypes = (_P, _D)
+    return lib
+
+
+def _addr(a: np.ndarray) -> int:
+    return a.ctypes.data
+
+
+def c_model(model: Any, keep: list) -> LawModel | None:
+    """The C form of a dynamics model (``law_model``), or None when it has none."""
+    from cosim.robots.serial import BaseParameterModel, SerialArm
+    from cosim.robots.twolink import SlotineLi2Link
+
+    m = LawModel()
+    m.n, m.p = model.n, len(model.theta)
+    if type(model) is SlotineLi2Link:
+        m.kind = MODEL_TWOLINK
+        return m
+    if type(model) is BaseParameterModel and type(model.model) is SerialArm:
+        arm: SerialArm = model.model
+        cols = np.ascontiguousarray(model.base.columns, dtype=np.intc)
+        E = np.ascontiguousarray(model.base.E, dtype=float)
+        if m.p > 256 or E.shape != (len(arm.theta), m.p):
+            return None
+        keep += [cols, E, arm]
+        m.kind = MODEL_SERIAL
+        m.arm = ctypes.addressof(arm._model)
+        m.flags = arm.flags
+        m.nfull = len(arm.theta)
+        m.cols, m.E = _addr(cols), _addr(E)
+        return m
+    return None
+
+
+def context(block: Any, spec: Kernel, nx: int) -> tuple[ctypes.CDLL, LawCtx, list] | str:
+    """The twin's library and its ``law_ctx`` for ``block`` (with the arrays it points into, to
+    keep alive), or why there is none."""
+    model_keep: list = []
+    m = c_model(block.model, model_keep)
+    if m is None:
+        return f"the model {block.params.model} has no C form"
+    try:
+        lib = library(spec.name)
+    except BuildError as exc:
+        warnings.warn(f"block '{block.name}': the Python law runs (its compiled twin did not build: {exc})",
+                      stacklevel=3)
+        return str(exc)
+    keep: list = [m, *model_keep]
+
+    def arr(a) -> np.ndarray:
+        a = np.ascontiguousarray(a, dtype=float)
+        keep.append(a)
+        return a
+
+    c = LawCtx()
+    c.n, c.p, c.nx = block.n, block.p, nx
+    c.has_ddq = int(block._ddq)
+    c.model = ctypes.addressof(m)
+    c.theta = _addr(arr(block.model.theta))
+    if hasattr(block, "Gamma_inv"):   # adaptive
+        c.Gamma_inv = _addr(arr(block.Gamma_inv))
+        c.Gamma = _addr(arr(block.Gamma))
+        c.V_theta_scale = float(block.V_theta_scale)
+    if len(spec.args) > MAX_ARGS or len(spec.scalars) > MAX_ARGS:
+        raise ValueError(f"kernel {spec.name}: at most {MAX_ARGS} args and scalars")
+    for i, name in enumerate(spec.args):
+        c.arg[i] = _addr(arr(_attr(block, name)))
+    for i, name in enumerate(spec.scalars):
+        c.k[i] = float(_attr(block, name))
+    keep.append(c)
+    return lib, c, keep
+
+
+def evaluate(block: Any, t: float, x: np.ndarray, u: tuple, h: float = 0.0):
+    """The twin at one instant, outside a run (for tests): (outputs as in ``block.output``, the
+    state's rates dx, the return code)."""
+    got = context(block, block.kernel, x.size)
+    if isinstance(got, str):
+        raise ValueError(got)
+    lib, c, keep = got
+    f = lib.law_step
+    f.restype = ctypes.c_int
+    f.argtypes = (_P, _D, _D, _P, _P, _P, _P, _P)
+    uu = np.concatenate([np.asarray(v, float).ravel() for v in u])
+    xx = np.array(x, dtype=float).reshape(-1) if x.size else np.zeros(1)
+    y = np.zeros(sum(p.size for p in block.outputs))
+    dx, xn = np.zeros_like(xx), np.zeros_like(xx)
+    rc = f(ctypes.addressof(c), t, h, _addr(uu), _addr(xx), _addr(y), _addr(dx), _addr(xn))
+    ends = np.cumsum([p.size for p in block.outputs]).tolist()
+    outs = tuple(y[e - p.size:e] for p, e in zip(block.outputs, ends))
+    return outs, dx[:x.size], rc
+
+
+def bind(block: Any, spec: Kernel) -> str | None:
+    """Run ``block``'s twin in its ``io`` and ``advance`` from now on (called at its start, after
+    its state and the master's slots exist). Returns why not (the Python law runs then), or None."""
+    got = context(block, spec, block.x.size)
+    if isinstance(got, str):
+        return got
+    lib, c, keep = got
+    sizes_out = [pt.size for pt in block.outputs]
+    nu, nx = sum(pt.size for pt in block.inputs), block.x.size
+    ux_buf = np.zeros(nu + max(nx, 1))   # the inputs, then x: filled by one concatenate a step
+    y_buf = np.zeros(sum(sizes_out))
+    dx_buf = np.zeros(max(nx, 1))
+    xn_buf = np.zeros_like(dx_buf)
+    x_view = ux_buf[nu:nu + nx]
+    if not nx:
+        ux_buf = ux_buf[:nu]
+    keep += [ux_buf, y_buf, dx_buf, xn_buf]
+    H0 = block.rate * block.comm_step
+    b = LawBlock()
+    b.c, b.h, b.ux, b.y, b.dx, b.x_next, b.nu = (ctypes.addressof(c), H0, _addr(ux_buf), _addr(y_buf),
+                                                 _addr(dx_buf), _addr(xn_buf), nu)
+    keep.append(b)
+    ends = np.cumsum(sizes_out).tolist()
+    spans = [(slot, slice(e - z, e)) for slot, z, e in zip(block._out_slots, sizes_out, ends)]
+    run = lib.law_run
+    pb = ctypes.addressof(b)
+    vals = block._vals
+    get_u = block._get_u
+    concat = np.concatenate
+    py_io, py_advance = type(block).io, type(block).advance
+    state = [False]    # this instant was computed by the Python law
+    fresh = hasattr(block, "_fresh")
+
+    def io(t: float) -> None:
+        block.u = u = get_u(vals)
+        if fresh and block._fresh:   # extra states from the first measurements: the Python base
+            block._fresh = False
+            block.x = block._initial_x(block.signals(t, u))
+        concat(u + (block.x,) if nx else u, out=ux_buf)
+        if run(pb, t):
+            state[0] = True
+            py_io(block, t)
+            return
+        state[0] = False
+        y = y_buf.copy()
+        for slot, part in spans:
+            vals[slot] = y[part]
+
+    def advance(t: float, H: float) -> None:
+        if not nx:
+            return
+        if state[0]:
+            py_advance(block, t, H)
+            return
+        block.x = xn_buf.copy() if H == H0 else x_view + H * dx_buf
+        if fresh:
+            block._k += 1
+
+    block.io = io
+    block.advance = advance
+    block._kernel_keep = keep
+    return None
+
+
+def _attr(block: Any, name: str) -> Any:
+    if hasattr(block, name):
+        return getattr(block, name)
+    return getattr(block.params, name)
+
+
+def unbind(block: Any) -> None:
+    """Back to the Python law (the class's io and advance)."""
+    for k in ("io", "advance", "_kernel_keep"):
+        block.__dict__.pop(k, None)

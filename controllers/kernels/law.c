@@ -1,0 +1,197 @@
+/* The per-step driver of a law's compiled twin and the robot models it evaluates (law.h). */
+#include <math.h>
+#include <string.h>
+
+#include "law.h"
+
+void law_matvec(int rows, int cols, const double *A, const double *x, double *y)
+{
+    for (int i = 0; i < rows; i++) {
+        double s = 0.0;
+        for (int j = 0; j < cols; j++) s += A[i * cols + j] * x[j];
+        y[i] = s;
+    }
+}
+
+void law_matTvec(int rows, int cols, const double *A, const double *x, double *y)
+{
+    for (int j = 0; j < cols; j++) {
+        double s = 0.0;
+        for (int i = 0; i < rows; i++) s += A[i * cols + j] * x[i];
+        y[j] = s;
+    }
+}
+
+double law_dot(int n, const double *a, const double *b)
+{
+    double s = 0.0;
+    for (int i = 0; i < n; i++) s += a[i] * b[i];
+    return s;
+}
+
+int law_solve_pd(int n, const double *D, const double *b, double *x)
+{
+    if (n == 2) {
+        const double d11 = D[0], d12 = D[1], d22 = D[3], det = d11 * d22 - d12 * d12;
+        if (!(d11 > 0.0 && det > 0.0)) return -1;
+        x[0] = (d22 * b[0] - d12 * b[1]) / det;
+        x[1] = (d11 * b[1] - d12 * b[0]) / det;
+        return 0;
+    }
+    double L[LAW_MAX_N * LAW_MAX_N], z[LAW_MAX_N];
+    for (int j = 0; j < n; j++) {
+        double d = D[j * n + j];
+        for (int k = 0; k < j; k++) d -= L[j * n + k] * L[j * n + k];
+        if (!(d > 0.0)) return -1;
+        L[j * n + j] = sqrt(d);
+        for (int i = j + 1; i < n; i++) {
+            double v = D[i * n + j];
+            for (int k = 0; k < j; k++) v -= L[i * n + k] * L[j * n + k];
+            L[i * n + j] = v / L[j * n + j];
+        }
+    }
+    for (int i = 0; i < n; i++) {            /* L z = b */
+        double v = b[i];
+        for (int k = 0; k < i; k++) v -= L[i * n + k] * z[k];
+        z[i] = v / L[i * n + i];
+    }
+    for (int i = n - 1; i >= 0; i--) {       /* L^T x = z */
+        double v = z[i];
+        for (int k = i + 1; k < n; k++) v -= L[k * n + i] * x[k];
+        x[i] = v / L[i * n + i];
+    }
+    return 0;
+}
+
+int law_step(const law_ctx *c, double t, double h, const double *u, const double *x, double *y,
+             double *dx, double *x_next)
+{
+    const int n = c->n;
+    law_signals s;
+    int off = 2 * n;
+    s.t = t;
+    s.q = u;
+    s.dq = u + n;
+    s.ddq = NULL;
+    if (c->has_ddq) { s.ddq = u + off; off += n; }
+    s.q_d = u + off;
+    s.dq_d = u + off + n;
+    s.ddq_d = u + off + 2 * n;
+    for (int i = 0; i < n; i++) {
+        s.e[i] = s.q[i] - s.q_d[i];
+        s.de[i] = s.dq[i] - s.dq_d[i];
+    }
+    int rc = law_kernel(c, &s, x, y, dx);
+    if (rc != 0) return rc;
+    for (int i = 0; i < c->nx; i++) x_next[i] = x[i] + h * dx[i];
+    return 0;
+}
+
+int law_run(const law_block *b, double t)
+{
+    return law_step(b->c, t, b->h, b->ux, b->ux + b->nu, b->y, b->dx, b->x_next);
+}
+
+void law_adaptive_end(const law_ctx *c, const double *tau, const double *theta_hat, double V_err,
+                      const double *rho, double *y, double *dx)
+{
+    const int n = c->n, p = c->p;
+    double tt[LAW_MAX_P], Gtt[LAW_MAX_P];
+    memcpy(y, tau, n * sizeof(double));
+    memcpy(y + n, theta_hat, p * sizeof(double));
+    for (int i = 0; i < p; i++) tt[i] = theta_hat[i] - c->theta[i];
+    law_matvec(p, p, c->Gamma, tt, Gtt);
+    y[n + p] = V_err + c->V_theta_scale * law_dot(p, tt, Gtt);
+    law_matvec(p, p, c->Gamma_inv, rho, dx);
+}
+
+/* ---- the two-link arm of Slotine & Li (cosim/robots/twolink.py), parameters a1..a4 ---- */
+
+static void twolink_regressor(const double *q, const double *dq, const double *v, const double *a,
+                              double *Y)
+{
+    const double c2 = cos(q[1]), s2 = sin(q[1]);
+    const double cv1 = -(dq[1] * v[0] + (dq[0] + dq[1]) * v[1]), cv2 = dq[0] * v[0];
+    Y[0] = a[0];
+    Y[1] = a[1];
+    Y[2] = 2.0 * c2 * a[0] + c2 * a[1] + s2 * cv1;
+    Y[3] = 2.0 * s2 * a[0] + s2 * a[1] - c2 * cv1;
+    Y[4] = 0.0;
+    Y[5] = a[0] + a[1];
+    Y[6] = c2 * a[0] + s2 * cv2;
+    Y[7] = s2 * a[0] - c2 * cv2;
+}
+
+static void twolink_inertia(const double *th, const double *q, double *D)
+{
+    const double c2 = cos(q[1]), s2 = sin(q[1]);
+    const double d12 = th[1] + th[2] * c2 + th[3] * s2;
+    D[0] = th[0] + 2.0 * th[2] * c2 + 2.0 * th[3] * s2;
+    D[1] = d12;
+    D[2] = d12;
+    D[3] = th[1];
+}
+
+static void twolink_torque(const double *th, const double *q, const double *dq, const double *v,
+                           const double *a, double *tau)
+{
+    const double c2 = cos(q[1]), s2 = sin(q[1]);
+    const double d12 = th[1] + th[2] * c2 + th[3] * s2, h = th[2] * s2 - th[3] * c2;
+    tau[0] = (th[0] + 2.0 * th[2] * c2 + 2.0 * th[3] * s2) * a[0] + d12 * a[1]
+             - h * (dq[1] * v[0] + (dq[0] + dq[1]) * v[1]);
+    tau[1] = d12 * a[0] + th[1] * a[1] + h * dq[0] * v[0];
+}
+
+/* ---- a serial arm in base parameters (cosim/robots/serial.py BaseParameterModel) ---- */
+
+static const double *serial_full(const law_model *m, const double *theta, double *full)
+{
+    law_matvec(m->nfull, m->p, m->E, theta, full);
+    return full;
+}
+
+void lm_regressor(const law_model *m, const double *q, const double *dq, const double *v,
+                  const double *a, double *Y)
+{
+    if (m->kind == LAW_MODEL_TWOLINK) {
+        twolink_regressor(q, dq, v, a, Y);
+        return;
+    }
+    double Yf[LAW_MAX_N * ARM_MAX_DOF * 13];
+    const int n = m->n, p = m->p, nf = m->nfull;
+    arm_regressor(m->arm, m->flags, q, dq, v, a, Yf);
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < p; j++) Y[i * p + j] = Yf[i * nf + m->cols[j]];
+}
+
+void lm_torque(const law_model *m, const double *theta, const double *q, const double *dq,
+               const double *v, const double *a, double *tau)
+{
+    if (m->kind == LAW_MODEL_TWOLINK) {
+        twolink_torque(theta, q, dq, v, a, tau);
+        return;
+    }
+    double full[ARM_MAX_DOF * 13];
+    arm_rnea(m->arm, serial_full(m, theta, full), m->flags, q, dq, v, a, tau);
+}
+
+void lm_inertia(const law_model *m, const double *theta, const double *q, double *D)
+{
+    if (m->kind == LAW_MODEL_TWOLINK) {
+        twolink_inertia(theta, q, D);
+        return;
+    }
+    double full[ARM_MAX_DOF * 13];
+    arm_mass_matrix(m->arm, serial_full(m, theta, full), m->flags, q, D);
+}
+
+double lm_kinetic(const law_model *m, const double *theta, const double *q, const double *x)
+{
+    const int n = m->n;
+    double D[LAW_MAX_N * LAW_MAX_N], Dx[LAW_MAX_N];
+    lm_inertia(m, theta, q, D);
+    if (m->kind == LAW_MODEL_TWOLINK)   /* the Python model's order of operations */
+        return 0.5 * (x[0] * (D[0] * x[0] + D[1] * x[1]) + x[1] * (D[2] * x[0] + D[3] * x[1]));
+    law_matTvec(n, n, D, x, Dx);        /* x^T D, then . x: numpy's dq @ D @ dq */
+    return 0.5 * law_dot(n, Dx, x);
+}

@@ -1,0 +1,103 @@
+/* The interface of a control law's compiled twin (controllers/kernels/<law>.c).
+ *
+ * A law is written once in Python (controllers/<law>.py), where it reads like the tutorial; that
+ * file is the reference. A law may also have a twin in C here, the same equations on plain
+ * arrays, which the block runs per step in its place when the configuration allows it (the
+ * Python law's kernel_refusal() says when not). A Python step of a law is some ten numpy calls on
+ * 2- to 6-vectors, each about a microsecond whatever the size; the twin is one call.
+ * tests/controllers/test_kernels.py checks every twin against its Python law.
+ *
+ * A twin defines one function, law_kernel(), compiled together with law.c (the per-step driver
+ * and the robot models below) and fmus/serial_arm/arm_dynamics.c into its own shared library.
+ *
+ * Arrays are row-major doubles. n joints, p model parameters, nx block states.
+ */
+#ifndef COSIM_LAW_H
+#define COSIM_LAW_H
+
+#include "arm_dynamics.h"
+
+#define LAW_MAX_N ARM_MAX_DOF
+#define LAW_MAX_P 256          /* model parameters: 13 per joint at most (10 + armature + 2 friction) */
+#define LAW_MAX_ARGS 16
+
+enum { LAW_MODEL_TWOLINK = 1, LAW_MODEL_SERIAL = 2 };
+
+/* The robot model a law names (cosim.robots.catalog.dynamics_model), in its parameters theta. */
+typedef struct {
+    int kind;                  /* LAW_MODEL_* */
+    int n, p;
+    /* LAW_MODEL_SERIAL: a serial arm in base parameters, theta_full = E theta, Y = Y_full[:, cols] */
+    const arm_model *arm;
+    int flags;                 /* ARM_GRAVITY | ARM_ARMATURE | ARM_FRICTION, as the model's */
+    int nfull;
+    const int *cols;           /* p */
+    const double *E;           /* nfull x p */
+} law_model;
+
+/* What the block holds for its law: sizes, the model, and the law's own gains and parameters in
+ * the order its Python Kernel(...) names them. */
+typedef struct {
+    int n, p, nx;              /* joints, model parameters, block states */
+    int has_ddq;               /* the inputs include the measured ddq (after q, dq) */
+    const law_model *model;
+    const double *theta;       /* the model's true parameters (for V) */
+    const double *Gamma_inv;   /* p x p: the update's gain (adaptive laws) */
+    const double *Gamma;       /* p x p: its pseudo-inverse, the metric of V's parameter part */
+    double V_theta_scale;      /* V = V_err + V_theta_scale theta_tilde^T Gamma theta_tilde */
+    const double *arg[LAW_MAX_ARGS];   /* matrices and vectors, as named */
+    double k[LAW_MAX_ARGS];            /* scalars, as named */
+} law_ctx;
+
+/* The measurements and references of one instant (tutorial names; e = q - q_d, de = q' - q_d'). */
+typedef struct {
+    double t;
+    const double *q, *dq, *ddq, *q_d, *dq_d, *ddq_d;
+    double e[LAW_MAX_N], de[LAW_MAX_N];
+} law_signals;
+
+/* The law: the block's outputs y (in their declared order) and the rates dx of its states x.
+ * Returns 0, or non-zero when this instant needs the Python law (which then decides, e.g.
+ * reports a singular estimate): the block runs the Python step instead. */
+int law_kernel(const law_ctx *c, const law_signals *s, const double *x, double *y, double *dx);
+
+/* One step of the block (called from Python): the signals from the inputs u (q, dq, [ddq], q_d,
+ * dq_d, ddq_d), the kernel, and x_next = x + h dx (forward Euler, as the Python base). */
+int law_step(const law_ctx *c, double t, double h, const double *u, const double *x, double *y,
+             double *dx, double *x_next);
+
+/* The block's buffers, fixed at its start, so that a step is one call with two arguments:
+ * ux holds the inputs and then the state x (one copy in from Python). */
+typedef struct {
+    const law_ctx *c;
+    double h;
+    const double *ux;
+    double *y, *dx, *x_next;
+    int nu;
+} law_block;
+
+int law_run(const law_block *b, double t);
+
+/* --- the model (theta: a parameter vector of the model, p long) --- */
+void lm_regressor(const law_model *m, const double *q, const double *dq, const double *v,
+                  const double *a, double *Y);                          /* Y, n x p */
+void lm_torque(const law_model *m, const double *theta, const double *q, const double *dq,
+               const double *v, const double *a, double *tau);          /* Y theta without Y */
+void lm_inertia(const law_model *m, const double *theta, const double *q, double *D);
+double lm_kinetic(const law_model *m, const double *theta, const double *q, const double *x);
+                                                                        /* 1/2 x^T D(q) x */
+
+/* --- small linear algebra --- */
+void law_matvec(int rows, int cols, const double *A, const double *x, double *y);   /* y = A x */
+void law_matTvec(int rows, int cols, const double *A, const double *x, double *y);  /* y = A^T x */
+double law_dot(int n, const double *a, const double *b);
+/* x = D^-1 b for a symmetric D (n x n): Cramer's rule for n = 2 (as controllers/_pd_adaptive.py's
+ * solve_pd), Cholesky otherwise. Returns 0, or -1 when D is not positive definite. */
+int law_solve_pd(int n, const double *D, const double *b, double *x);
+
+/* The common end of an adaptive law: y = (tau, theta_hat, V_err + V_theta) and
+ * dx[0:p] = Gamma^-1 rho (eq. 97's form; the law fills any extra states' rates after p). */
+void law_adaptive_end(const law_ctx *c, const double *tau, const double *theta_hat, double V_err,
+                      const double *rho, double *y, double *dx);
+
+#endif

@@ -1,0 +1,100 @@
+"""The laws' compiled twins (controllers/kernels/*.c) against their Python laws.
+
+A twin replaces the Python law per step when the configuration allows it (``compiled = true``, the
+default). Its outputs and state rates must be the Python law's: at random instants (block level,
+both sides called directly) and along each shipped scenario's closed loop, where a difference
+would grow if it were more than rounding. And a configuration only the Python law has runs the
+Python law.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import cosim
+from controllers import _kernel
+from controllers.base import AdaptiveController, TrackingController
+from cosim import registry
+
+ROOT = Path(__file__).resolve().parents[2]
+TWINS = sorted(name for name in registry.names() if isinstance(registry.get(name), type)
+               and issubclass(registry.get(name), TrackingController) and registry.get(name).kernel)
+
+
+def test_the_laws_with_twins():
+    assert {"slotine_li"} <= set(TWINS)
+
+
+@pytest.fixture
+def bound(monkeypatch):
+    """What each block's start made of its twin: None (bound) or why not."""
+    seen: list = []
+    real = _kernel.bind
+
+    def spy(block, spec):
+        seen.append(why := real(block, spec))
+        return why
+
+    monkeypatch.setattr(_kernel, "bind", spy)
+    return seen
+
+
+def _block(name: str, **params):
+    cls = registry.get(name)
+    return cls("controller", cls.Params(**params)) if params else cls("controller")
+
+
+@pytest.mark.parametrize("name", TWINS)
+def test_twin_equals_the_python_law_at_random_instants(name):
+    b = _block(name)
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        u = tuple(rng.uniform(-2, 2, p.size) for p in b.inputs)
+        x = np.asarray(b.initial_state(), float)
+        if isinstance(b, AdaptiveController):
+            b._initial_x(b.signals(0.0, u))
+            x = x + rng.uniform(-0.5, 0.5, x.size)
+            if b._layout:
+                b.state.bind(x)
+        t = float(rng.uniform(0, 5))
+        want = b.output(t, x, u)
+        dx_want = b.derivative(t, x, u) if x.size else np.zeros(0)
+        got, dx, rc = _kernel.evaluate(b, t, x, u)
+        assert rc == 0
+        for p, w, g in zip(b.outputs, want, got):
+            np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-12 * (1 + np.abs(w).max()), err_msg=p.name)
+        np.testing.assert_allclose(dx, dx_want, rtol=1e-12, atol=1e-12 * (1 + np.abs(dx_want).max()))
+
+
+@pytest.mark.parametrize("name", TWINS)
+def test_twin_runs_the_shipped_scenario_as_the_python_law(name, bound):
+    scn = ROOT / "scenarios" / f"{name}_2link.toml"
+    fast = cosim.run(scn, t_end=1.5, log=False)
+    assert bound == [None], f"the twin did not run: {bound}"
+    slow = cosim.run(scn, t_end=1.5, log=False, overrides={"controller.params.compiled": False})
+    assert bound == [None]   # compiled = false never asks for it
+    assert fast.status == slow.status == "completed"
+    for port in [k for k in slow.signals if k.startswith(("controller.", "robot."))]:
+        w, g = slow[port], fast[port]
+        np.testing.assert_allclose(g, w, rtol=0, atol=1e-9 * (1 + np.abs(w).max()), err_msg=port)
+
+
+def test_a_python_only_feature_runs_the_python_law(bound):
+    res = cosim.run(ROOT / "scenarios" / "slotine_li_2link.toml", t_end=0.2, log=False,
+                    overrides={"controller.params.sigma": 0.1})
+    assert res.status == "completed" and bound == []
+    b = _block("slotine_li", sigma=0.1)
+    assert "robust" in b.kernel_refusal()
+
+
+def test_a_subclass_that_changes_the_law_does_not_inherit_the_twin():
+    from controllers.slotine_li import SlotineLi
+
+    class Other(SlotineLi):
+        def law(self, t, s, theta_hat):
+            return super().law(t, s, theta_hat)
+
+    assert SlotineLi.kernel is not None and Other.kernel is None
