@@ -39,8 +39,8 @@ class Kernel:
     attributes (or parameters) it reads, as ``c->arg[i]`` and ``c->k[i]``."""
 
     name: str
-    args: tuple[str, ...] = ()
-    scalars: tuple[str, ...] = ()
+    args: tuple[Any, ...] = ()      # attribute names (dotted), or callables of the block
+    scalars: tuple[Any, ...] = ()
 
 
 class LawModel(ctypes.Structure):
@@ -48,7 +48,7 @@ class LawModel(ctypes.Structure):
 
     _fields_ = [("kind", ctypes.c_int), ("n", ctypes.c_int), ("p", ctypes.c_int),
                 ("arm", _P), ("flags", ctypes.c_int), ("nfull", ctypes.c_int),
-                ("cols", _P), ("E", _P)]
+                ("cols", _P), ("E", _P), ("theta_last", _P), ("full_last", _P)]
 
 
 class LawBlock(ctypes.Structure):
@@ -108,7 +108,10 @@ def c_model(model: Any, keep: list) -> LawModel | None:
         E = np.ascontiguousarray(model.base.E, dtype=float)
         if m.p > 256 or E.shape != (len(arm.theta), m.p):
             return None
-        keep += [cols, E, arm]
+        # the cache of the last E theta; NaN never equals a theta, so the first call computes it
+        last, full = np.full(m.p, np.nan), np.zeros(len(arm.theta))
+        keep += [cols, E, arm, last, full]
+        m.theta_last, m.full_last = _addr(last), _addr(full)
         m.kind = MODEL_SERIAL
         m.arm = ctypes.addressof(arm._model)
         m.flags = arm.flags
@@ -241,10 +244,14 @@ def bind(block: Any, spec: Kernel) -> str | None:
     return None
 
 
-def _attr(block: Any, name: str) -> Any:
-    if hasattr(block, name):
-        return getattr(block, name)
-    return getattr(block.params, name)
+def _attr(block: Any, name: Any) -> Any:
+    """A block attribute by (dotted) name, else a parameter; or ``name(block)`` for a callable."""
+    if callable(name):
+        return name(block)
+    obj = block if hasattr(block, name.split(".")[0]) else block.params
+    for part in name.split("."):
+        obj = getattr(obj, part)
+    return obj
 
 
 def unbind(block: Any) -> None:

@@ -28,7 +28,7 @@ from cosim.block import Port
 from cosim.params import Gain, Vector
 from cosim.registry import register
 
-from .base import ErrorQuadratic, TrackingController, lyapunov_P
+from .base import ErrorQuadratic, Kernel, TrackingController, lyapunov_P
 from .outer_loop import LinearSystem, OuterLoop
 
 
@@ -38,6 +38,9 @@ class ComputedTorque(TrackingController):
 
     units = {"K_p": "1/s2", "K_v": "1/s", "K_I": "1/s3", "K_s": "K(s) on e, in place of K_p, K_v, K_I"}
     PSD = ("K_I",)
+    # controllers/kernels/computed_torque.c: K(s) as its realisation, P and the size of xi
+    kernel = Kernel("computed_torque", args=("K.k", "K.A", "K.B", "K.C", "K.D", "P", "theta_c"),
+                    scalars=("K.ns", lambda b: len(b.P)))
 
     class Params(TrackingController.Params):
         K_p: Gain = 100.0

@@ -22,7 +22,7 @@ from cosim.block import Port
 from cosim.params import Gain
 from cosim.registry import register
 
-from .base import TrackingController
+from .base import Kernel, TrackingController
 from .outer_loop import LinearSystem, outer_loop
 
 
@@ -31,6 +31,8 @@ class Passivity(TrackingController):
     """Known-parameter passivity-based control, eqs. 89-93. Measures q, dq."""
 
     units = {"Lambda": "1/s", "K_D": "N.m.s/rad", "L_s": "L(s) on e, in place of Lambda"}
+    # controllers/kernels/passivity.c: L(s) as its realisation
+    kernel = Kernel("passivity", args=("L.k", "L.A", "L.B", "L.C", "L.D", "K_D"), scalars=("L.ns",))
 
     class Params(TrackingController.Params):
         Lambda: Gain = 20.0

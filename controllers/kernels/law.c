@@ -105,6 +105,44 @@ void law_adaptive_end(const law_ctx *c, const double *tau, const double *theta_h
     law_matvec(p, p, c->Gamma_inv, rho, dx);
 }
 
+law_lti law_lti_args(const law_ctx *c, int i, int ns)
+{
+    law_lti G = {c->n, ns, c->arg[i], c->arg[i + 1], c->arg[i + 2], c->arg[i + 3], c->arg[i + 4]};
+    return G;
+}
+
+void law_lti_y(const law_lti *G, const double *x, const double *e, const double *de, double *y)
+{
+    double t[LAW_MAX_N];   /* k e' + C x + D e, in the Python OuterLoop's order */
+    law_matvec(G->n, G->n, G->k, de, y);
+    if (G->ns) {
+        law_matvec(G->n, G->ns, G->C, x, t);
+        for (int i = 0; i < G->n; i++) y[i] += t[i];
+    }
+    law_matvec(G->n, G->n, G->D, e, t);
+    for (int i = 0; i < G->n; i++) y[i] += t[i];
+}
+
+void law_lti_dx(const law_lti *G, const double *x, const double *e, double *dx)
+{
+    double t[LAW_MAX_P];
+    if (!G->ns) return;
+    law_matvec(G->ns, G->ns, G->A, x, dx);
+    law_matvec(G->ns, G->n, G->B, e, t);
+    for (int i = 0; i < G->ns; i++) dx[i] += t[i];
+}
+
+void law_lti_sy(const law_lti *G, const double *x, const double *e, const double *de, double *y)
+{
+    double dx[LAW_MAX_P], t[LAW_MAX_N];
+    law_matvec(G->n, G->n, G->D, de, y);
+    if (G->ns) {
+        law_lti_dx(G, x, e, dx);
+        law_matvec(G->n, G->ns, G->C, dx, t);
+        for (int i = 0; i < G->n; i++) y[i] += t[i];
+    }
+}
+
 /* ---- the two-link arm of Slotine & Li (cosim/robots/twolink.py), parameters a1..a4 ---- */
 
 static void twolink_regressor(const double *q, const double *dq, const double *v, const double *a,
@@ -146,7 +184,11 @@ static void twolink_torque(const double *th, const double *q, const double *dq, 
 
 static const double *serial_full(const law_model *m, const double *theta, double *full)
 {
+    if (memcmp(theta, m->theta_last, m->p * sizeof(double)) == 0)
+        return m->full_last;
     law_matvec(m->nfull, m->p, m->E, theta, full);
+    memcpy(m->theta_last, theta, m->p * sizeof(double));
+    memcpy(m->full_last, full, m->nfull * sizeof(double));
     return full;
 }
 

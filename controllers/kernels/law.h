@@ -33,6 +33,8 @@ typedef struct {
     int nfull;
     const int *cols;           /* p */
     const double *E;           /* nfull x p */
+    double *theta_last, *full_last;   /* p, nfull: the last E theta (a law's constant theta_c, the
+                                         true theta: computed once, not every step) */
 } law_model;
 
 /* What the block holds for its law: sizes, the model, and the law's own gains and parameters in
@@ -94,6 +96,20 @@ double law_dot(int n, const double *a, const double *b);
 /* x = D^-1 b for a symmetric D (n x n): Cramer's rule for n = 2 (as controllers/_pd_adaptive.py's
  * solve_pd), Cholesky otherwise. Returns 0, or -1 when D is not positive definite. */
 int law_solve_pd(int n, const double *D, const double *b, double *x);
+
+/* A linear K(s) or L(s) on e (controllers/outer_loop.py's OuterLoop): G(s) e = k e' + C x + D e,
+ * x' = A x + B e, n channels, ns states; k, D n x n, C n x ns, A ns x ns, B ns x n. */
+typedef struct {
+    int n, ns;
+    const double *k, *A, *B, *C, *D;
+} law_lti;
+
+/* The law_lti whose k, A, B, C, D are c->arg[i .. i + 4]. */
+law_lti law_lti_args(const law_ctx *c, int i, int ns);
+void law_lti_y(const law_lti *G, const double *x, const double *e, const double *de, double *y);
+void law_lti_dx(const law_lti *G, const double *x, const double *e, double *dx);
+/* s G(s) e = C (A x + B e) + D e' for a proper G (k = 0): no q'' needed. */
+void law_lti_sy(const law_lti *G, const double *x, const double *e, const double *de, double *y);
 
 /* The common end of an adaptive law: y = (tau, theta_hat, V_err + V_theta) and
  * dx[0:p] = Gamma^-1 rho (eq. 97's form; the law fills any extra states' rates after p). */

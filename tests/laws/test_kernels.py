@@ -25,7 +25,7 @@ TWINS = sorted(name for name in registry.names() if isinstance(registry.get(name
 
 
 def test_the_laws_with_twins():
-    assert {"slotine_li"} <= set(TWINS)
+    assert {"slotine_li", "computed_torque", "passivity"} <= set(TWINS)
 
 
 @pytest.fixture
@@ -47,18 +47,27 @@ def _block(name: str, **params):
     return cls("controller", cls.Params(**params)) if params else cls("controller")
 
 
-@pytest.mark.parametrize("name", TWINS)
-def test_twin_equals_the_python_law_at_random_instants(name):
-    b = _block(name)
+# configurations with states of their own, beside each law's defaults
+CONFIGS = [(name, {}) for name in TWINS] + [
+    ("computed_torque", {"K_I": 50.0}),                                          # PID: x' = e
+    ("computed_torque", {"K_s": {"num": [20.0, 100.0, 50.0], "den": [1.0, 0.0]}}),  # a K(s): V on (e, e', x)
+    ("passivity", {"L_s": {"num": [20.0, 10.0], "den": [1.0, 0.0]}}),             # L(s) = 20 + 10/s
+    ("slotine_li", {"Gamma_inv": [[0.2, 0.05, 0, 0], [0.05, 0.1, 0, 0], [0, 0, 0.1, 0], [0, 0, 0, 0.3]]}),
+]
+
+
+@pytest.mark.parametrize("name, params", CONFIGS, ids=[f"{n}-{i}" for i, (n, _) in enumerate(CONFIGS)])
+def test_twin_equals_the_python_law_at_random_instants(name, params):
+    b = _block(name, **params)
+    assert b.kernel_refusal() is None
     rng = np.random.default_rng(7)
     for _ in range(20):
         u = tuple(rng.uniform(-2, 2, p.size) for p in b.inputs)
-        x = np.asarray(b.initial_state(), float)
-        if isinstance(b, AdaptiveController):
-            b._initial_x(b.signals(0.0, u))
-            x = x + rng.uniform(-0.5, 0.5, x.size)
-            if b._layout:
-                b.state.bind(x)
+        x = np.asarray(b._initial_x(b.signals(0.0, u)) if isinstance(b, AdaptiveController)
+                       else b.initial_state(), float)
+        x = x + rng.uniform(-0.5, 0.5, x.size)   # states away from their start
+        if isinstance(b, AdaptiveController) and b._layout:
+            b.state.bind(x)
         t = float(rng.uniform(0, 5))
         want = b.output(t, x, u)
         dx_want = b.derivative(t, x, u) if x.size else np.zeros(0)
@@ -66,7 +75,7 @@ def test_twin_equals_the_python_law_at_random_instants(name):
         assert rc == 0
         for p, w, g in zip(b.outputs, want, got):
             np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-12 * (1 + np.abs(w).max()), err_msg=p.name)
-        np.testing.assert_allclose(dx, dx_want, rtol=1e-12, atol=1e-12 * (1 + np.abs(dx_want).max()))
+        np.testing.assert_allclose(dx, dx_want, rtol=1e-12, atol=1e-12 * (1 + np.abs(dx_want).max(initial=0)))
 
 
 @pytest.mark.parametrize("name", TWINS)
