@@ -5,25 +5,19 @@
     python bench/bench_laws.py --repeat 5 --law slotine_li
 
 For each shipped law scenario (a `controller` block that is a registered law), the run's CPU
-time (process time, best of --repeat; the machine is shared, CPU time is steadier than wall), the real-time factor, and the per-step cost of the controller alone
-(its io + advance on the run's recorded inputs, the least of TRIALS passes); then the floor, a
+time (process time, best of --repeat; the machine is shared, CPU time is steadier than wall), the
+real-time factor, and the per-step cost of the controller alone (its io + advance on the run's
+recorded inputs, the least of TRIALS passes), as the run has it (the law's compiled twin,
+controllers/kernels/, where it has one) and with its Python law (``compiled = false``); then the floor, a
 Slotine-Li step written by hand on the same inputs without the framework (numpy, and Python
 floats), to show how far the framework's controller is from it. Targets (issue 6):
 Slotine-Li >= 50x real time, every law >= 30x, with logging. The machine is shared and its speed
 varies: compare the rows of one run with each other.
 
 Under load even CPU time varies by up to 2x from one run to the next. Instruction counts do not:
-run a scenario for two end times under ``valgrind --tool=callgrind`` and divide the difference of
-the totals by the difference of the step counts (``cosim.run(scn, t_end=T, log=False)`` with
-T = 0.2 and 1.2 s gives the instructions of 1000 steps; ``callgrind_annotate`` splits them by
-library). Slotine-Li on the two-link FMU, no log: about 186,000 instructions a step (215,000
-before the models' and the base's float paths), of which the controller block's io + advance
-98,000 (128,000 before), the FMU's own code 13,000 (+ 6,000 in libm), ctypes and libffi 8,000:
-the numpy calls on 2- and 4-vectors, not the plant, are most of the cost. A numpy call costs
-some 3,500 instructions whatever the size (a ufunc 3,500, ``.dot`` 4,200, building an array
-from a list 3,000-5,000), a float operation some 120: the law's ten numpy calls (v, a, r, Y
-theta_hat - K_D r, -Y^T r) are 38,000 by themselves, the hand-written numpy floor 101,000 and
-the floats floor 36,000.
+bench/bench_instructions.py counts them under callgrind. Slotine-Li on the two-link FMU, no log,
+per step: 134,000 instructions with the Python law (some ten numpy calls on 2- and 4-vectors at
+about 3,500 instructions each are most of it), 70,000 with its compiled twin.
 """
 
 from __future__ import annotations
@@ -62,12 +56,13 @@ def recorded_inputs(res, built, steps: int) -> list[tuple]:
     return [tuple(col[k] for col in cols) for k in range(min(steps, len(res.time)))]
 
 
-def controller_cost(res, scn: Path, steps: int) -> float:
-    """Microseconds per step of the controller block alone, fed the run's own recorded inputs."""
+def controller_cost(res, scn: Path, steps: int, compiled: bool = True) -> float:
+    """Microseconds per step of the controller block alone, fed the run's own recorded inputs:
+    its compiled twin (if the law has one, as a run uses it) or, ``compiled=False``, its Python law."""
     from cosim.runner import build
     from cosim.scenario import load
 
-    built = build(load(scn, {}, t_end=1.0))
+    built = build(load(scn, {"controller.params.compiled": compiled}, t_end=1.0))
     try:
         c = built.master.by_name["controller"]
         inputs = recorded_inputs(res, built, steps)
@@ -191,7 +186,8 @@ def main() -> None:
     a = ap.parse_args()
     import cosim
 
-    print(f"{'law':<20} {'cpu s':>7} {'x real time':>12} {'us/step':>8} {'controller us/step':>19}  status")
+    print(f"{'law':<20} {'cpu s':>7} {'x real time':>12} {'us/step':>8} {'controller us/step':>19} "
+          f"{'python law us/step':>19}  status")
     with tempfile.TemporaryDirectory() as out:
         scns = [(n, p) for n, p in law_scenarios() if not a.law or n in a.law]
         floor = None
@@ -206,17 +202,18 @@ def main() -> None:
                     best, res = wall, r
             steps = res.metrics["steps"]
             cost = controller_cost(res, scn, 5000)
+            py = controller_cost(res, scn, 5000, compiled=False)
             print(f"{name:<20} {best:7.3f} {res.metrics['sim_time'] / best:12.1f} "
-                  f"{best / max(steps, 1) * 1e6:8.1f} {cost:19.1f}  {res.status}")
+                  f"{best / max(steps, 1) * 1e6:8.1f} {cost:19.1f} {py:19.1f}  {res.status}")
             if name == "slotine_li":
                 floor = (res, scn, cost)
         if floor is not None:
             res, scn, cost = floor
             numpy_us, floats_us, err = floor_cost(res, scn, 5000)
-            print(f"{'floor: numpy':<20} {'':7} {'':12} {'':8} {numpy_us:19.1f}  Slotine-Li by hand, no "
-                  f"framework: the block costs {cost / numpy_us:.1f}x")
-            print(f"{'floor: floats':<20} {'':7} {'':12} {'':8} {floats_us:19.1f}  the same on Python floats: "
-                  f"{cost / floats_us:.1f}x (tau within {err:.1e} N.m of the block's)")
+            print(f"{'floor: numpy':<20} {'':7} {'':12} {'':8} {numpy_us:19.1f} {'':19}  Slotine-Li by hand, "
+                  f"no framework: the block costs {cost / numpy_us:.2f}x")
+            print(f"{'floor: floats':<20} {'':7} {'':12} {'':8} {floats_us:19.1f} {'':19}  the same on Python "
+                  f"floats: {cost / floats_us:.2f}x (tau within {err:.1e} N.m of the block's)")
 
 
 if __name__ == "__main__":

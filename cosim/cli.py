@@ -323,6 +323,10 @@ def cmd_blocks(a) -> int:
         measures = getattr(cls, "measures", None)
         if measures:
             print(f"    measures: {', '.join(measures)} (inputs also q_d, dq_d, ddq_d)")
+        twin = getattr(cls, "kernel", None)
+        if twin is not None:
+            print(f"    per step: its compiled twin controllers/kernels/{twin.name}.c, same numbers "
+                  "(compiled = false runs the Python law)")
         units = getattr(cls, "units", {})
         for fname, tdesc, default in _own_first(cls.Params, params.describe(cls.Params)):
             shown = default if isinstance(default, str) and default.startswith(("(", "diagonal")) else repr(default)

@@ -91,6 +91,18 @@ def test_twin_runs_the_shipped_scenario_as_the_python_law(name, bound):
         np.testing.assert_allclose(g, w, rtol=0, atol=1e-9 * (1 + np.abs(w).max()), err_msg=port)
 
 
+@pytest.mark.parametrize("scenario", ["slotine_li_2link_friction", "puma560_motors"])
+def test_twins_on_serial_models_run_as_the_python_law(scenario, bound):
+    """The serial-arm model in C (base parameters; friction columns, the Puma's motors)."""
+    scn = ROOT / "scenarios" / f"{scenario}.toml"
+    fast = cosim.run(scn, t_end=0.5, log=False)
+    slow = cosim.run(scn, t_end=0.5, log=False, overrides={"controller.params.compiled": False})
+    assert bound == [None] and fast.status == slow.status == "completed"
+    for port in ("robot.q", "controller.tau", "controller.V"):
+        w = slow[port]
+        np.testing.assert_allclose(fast[port], w, rtol=0, atol=1e-9 * (1 + np.abs(w).max()), err_msg=port)
+
+
 def test_a_python_only_feature_runs_the_python_law(bound):
     res = cosim.run(ROOT / "scenarios" / "slotine_li_2link.toml", t_end=0.2, log=False,
                     overrides={"controller.params.sigma": 0.1})
