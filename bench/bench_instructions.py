@@ -2,6 +2,7 @@
 
     python bench/bench_instructions.py                        # the scenarios of the speed targets
     python bench/bench_instructions.py scenarios/craig_2link.toml --log
+    python bench/bench_instructions.py --cli     # `cosim run` with its log (the writer process not counted)
 
 CPU and wall time on a shared 2-core machine vary by a factor of two from hour to hour; the number
 of instructions a step executes does not. Each scenario is run twice under ``valgrind
@@ -51,19 +52,26 @@ def total(path: Path) -> int:
     return int(m.group(1).replace(",", ""))
 
 
-def per_ms(scn: Path, t1: float, t2: float, log: bool, tmp: Path) -> float:
-    """Instructions per millisecond of simulated time between t_end = t1 and t_end = t2."""
-    env = dict(os.environ, PYTHONHASHSEED="0")
+def per_ms(scn: Path, t1: float, t2: float, log: bool, tmp: Path, cli: bool = False) -> float:
+    """Instructions per millisecond of simulated time between t_end = t1 and t_end = t2; ``cli``:
+    of ``cosim run`` with its log, the run's process only (callgrind does not follow the log's
+    writer process, which writes the .rrd on the other core)."""
+    # one BLAS thread: a threaded BLAS call (the base parameters of a serial arm) counts differently each run
+    env = dict(os.environ, PYTHONHASHSEED="0", OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
     counts = []
     for T in (t1, t2):
         out = tmp / f"{scn.stem}-{T}.out"
         # Under valgrind a run is ~50x slower: the recorder's wall-time sends (every 0.5 s of
         # wall time, logging.flush_interval) would come every few steps instead of every 1000
         # rows and be counted as per-step cost; the longest interval leaves the chunk sends.
-        code = (f"import cosim; cosim.run({str(scn)!r}, t_end={T}, log={log}, "
-                f"overrides={{'logging.flush_interval': 3600.0}})")
+        if cli:
+            args = ["-m", "cosim.cli", "run", str(scn), "-q", "--out", str(tmp), "--set",
+                    f"simulation.t_end={T}", "--set", "logging.flush_interval=3600.0"]
+        else:
+            args = ["-c", f"import cosim; cosim.run({str(scn)!r}, t_end={T}, log={log}, "
+                          f"overrides={{'logging.flush_interval': 3600.0}})"]
         subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}",
-                        os.path.realpath(sys.executable), "-c", code],
+                        os.path.realpath(sys.executable), *args],
                        env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         counts.append(total(out))
     return (counts[1] - counts[0]) / ((t2 - t1) * 1e3)
@@ -73,6 +81,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scenarios", nargs="*", help="scenario files (default: those of the speed targets)")
     ap.add_argument("--log", action="store_true", help="log to Rerun in the run's process")
+    ap.add_argument("--cli", action="store_true",
+                    help="run `cosim run` with its log (in its writer process, not counted)")
     ap.add_argument("--t1", type=float, default=0.2, help="first end time, s")
     ap.add_argument("--t2", type=float, default=1.2, help="second end time, s")
     ap.add_argument("--rate", type=float, default=4.1e9, help="instructions per second for the estimate")
@@ -86,7 +96,7 @@ def main() -> None:
         import cosim
         for scn, target in rows:
             cosim.run(scn, t_end=0.01, log=False, keep=False)   # builds and caches the FMUs
-            n = per_ms(scn, a.t1, a.t2, a.log, Path(tmp))
+            n = per_ms(scn, a.t1, a.t2, a.log, Path(tmp), a.cli)
             x = a.rate * 1e-3 / n
             print(f"{scn.stem:<30} {n:21,.0f} {x:17.1f}  {'' if target is None else f'>= {target:g}x'}")
 
