@@ -74,8 +74,9 @@ def library(name: str) -> ctypes.CDLL:
     if not src.is_file():
         raise BuildError(f"no compiled twin {src} for the law '{name}'")
     files = [src, KERNELS / "law.c"]
-    inputs = [*files, KERNELS / "law.h", ARM_DIR / "arm_dynamics.c", ARM_DIR / "arm_dynamics.h",
-              COMMON / "friction.h"]
+    # every header of kernels/ (law.h, and any a family of twins shares) is part of the build
+    inputs = [*files, *sorted(KERNELS.glob("*.h")), ARM_DIR / "arm_dynamics.c",
+              ARM_DIR / "arm_dynamics.h", COMMON / "friction.h"]
     cc = compiler(f"the compiled twin of the law '{name}'")
     flags = (*BASE_CFLAGS, "-fno-math-errno")
     path = cached(f"law_{name}", f"law_{name}.so", [" ".join(cc), " ".join(flags + LDLIBS)], inputs,

@@ -45,12 +45,14 @@ from cosim.params import Vector
 from cosim.registry import register
 
 from ._pd_adaptive import PDAdaptive
-from .base import Law
+from .base import Kernel, Law
 
 
 @register("amestegui")
 class Amestegui(PDAdaptive):
     """Amestegui et al., eqs. 62-71 (Theorem 2). Measures q, dq, ddq."""
+
+    kernel = Kernel("amestegui", args=("K_p", "K_v", "theta0"))   # controllers/kernels/amestegui.c
 
     class Params(PDAdaptive.Params):
         theta0: Vector | None = None    # the fixed nominal model (default: the model's parameters)

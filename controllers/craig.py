@@ -56,12 +56,15 @@ from cosim.params import Gain
 from cosim.registry import register
 
 from ._pd_adaptive import PDAdaptive, solve_pd
-from .base import ErrorQuadratic, Law, lyapunov_P
+from .base import ErrorQuadratic, Kernel, Law, lyapunov_P
 
 
 @register("craig")
 class Craig(PDAdaptive):
     """Craig-Hsu-Sastry, eqs. 42-49, with projection keeping D_hat > 0. Measures q, dq, ddq."""
+
+    # controllers/kernels/craig.c, with the projection; k[2]: whether the set applies (the two-link arm)
+    kernel = Kernel("craig", args=("K_p", "K_v", "lambda_P", "P"), scalars=("epsilon", "projection_delta", "_set"))
 
     class Params(PDAdaptive.Params):
         lambda_P: Gain = 5.0

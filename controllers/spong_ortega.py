@@ -47,12 +47,14 @@ from cosim.params import Gain, Vector
 from cosim.registry import register
 
 from ._pd_adaptive import PDAdaptive, solve_pd
-from .base import ErrorQuadratic, Law, lyapunov_P
+from .base import ErrorQuadratic, Kernel, Law, lyapunov_P
 
 
 @register("spong_ortega")
 class SpongOrtega(PDAdaptive):
     """Spong-Ortega, eqs. 56-61 (eq. 60's sign corrected). Measures q, dq, ddq."""
+
+    kernel = Kernel("spong_ortega", args=("K_p", "K_v", "lambda_P", "theta0", "P"))   # controllers/kernels/spong_ortega.c
 
     class Params(PDAdaptive.Params):
         lambda_P: Gain = 5.0

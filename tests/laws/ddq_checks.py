@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim.registry import register
+from controllers import _kernel
+from cosim.errors import DivergedError
+from cosim.registry import get, register
 from ddq_loops import diverged_at, sampled
 from family_runs import run
 from twolink_reference import assert_first_order, trajectory
@@ -62,3 +64,51 @@ def assert_matches_sampled_loop(law, loop, th0, h, t_end=0.5, tol=1e-9):
     assert t_div is None and len(T) == len(res.time)
     assert np.abs(res["robot.q"] - Q).max() < tol
     assert np.abs(res["controller.theta_hat"] - TH).max() < tol
+
+
+def assert_twin_equals_the_law(name, rng, draws=20, spread=0.05, **params):
+    """The law's compiled twin against its Python law at random instants (inputs uniform in
+    [-2, 2], theta_hat within ``spread`` of theta relatively): the same outputs and rates to
+    rounding, or, where the Python law stops (a D not positive definite), a non-zero return that
+    hands the instant to it. Returns how many instants each way."""
+    cls = get(name)
+    b = cls("controller", cls.Params(**params))
+    ok = stopped = 0
+    for _ in range(draws):
+        u = tuple(rng.uniform(-2, 2, p.size) for p in b.inputs)
+        x = b.theta * (1 + rng.uniform(-spread, spread, b.p))
+        got, dx, rc = _kernel.evaluate(b, 1.0, x, u)
+        try:
+            want, dx_want = b.output(1.0, x, u), b.derivative(1.0, x, u)
+        except DivergedError:
+            assert rc != 0
+            stopped += 1
+            continue
+        assert rc == 0
+        for port, w, g in zip(b.outputs, want, got):
+            np.testing.assert_allclose(g, w, rtol=1e-11, atol=1e-11 * (1 + np.abs(w).max()), err_msg=port.name)
+        np.testing.assert_allclose(dx, dx_want, rtol=1e-11, atol=1e-11 * (1 + np.abs(dx_want).max()))
+        ok += 1
+    return ok, stopped
+
+
+def assert_twin_stops_as_the_python_law(law, t_end, what, **overrides):
+    """A run that stops in the law (a D not positive definite) stops alike with the compiled twin
+    (which hands that instant to the Python law) and without it: the same status and message.
+    Returns the compiled run."""
+    bound, real = [], _kernel.bind
+
+    def spy(block, spec):
+        bound.append(why := real(block, spec))
+        return why
+
+    _kernel.bind = spy
+    try:
+        fast = run(law, t_end, **overrides)
+    finally:
+        _kernel.bind = real
+    assert bound == [None], f"the twin did not run: {bound}"
+    slow = run(law, t_end, **overrides, **{"controller.params.compiled": False})
+    assert (fast.status, fast.message) == (slow.status, slow.message)
+    assert fast.status == "diverged" and what in fast.message, fast.message
+    return fast

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from controllers.amestegui import Amestegui
-from ddq_checks import FAST, assert_converges_to_monolithic, assert_matches_sampled_loop, divergence_times, sign_flipped, tracking_error
+from ddq_checks import (FAST, assert_converges_to_monolithic, assert_matches_sampled_loop, assert_twin_equals_the_law,
+                        divergence_times, sign_flipped, tracking_error)
 from ddq_loops import amestegui, continuous, diverged_at, first_unstable_time
 from family_runs import run
 from twolink_reference import A_TRUE, D_C, GAIN_92, THETA0, trajectory
@@ -92,3 +93,8 @@ def test_cosimulation_converges_to_the_monolithic_loop():
 def test_cosimulation_is_the_sampled_loop():
     """Independently of the blocks: the same sampled loop written from the equations."""
     assert_matches_sampled_loop("amestegui", amestegui(THETA0, G=G_SHIPPED), THETA0, 5e-4)
+
+
+def test_the_compiled_twin_equals_the_law_on_a_serial_arm():
+    """The twin on the Puma 560's base parameters (the serial-arm model in C)."""
+    assert assert_twin_equals_the_law("amestegui", np.random.default_rng(3), model="puma560") == (20, 0)

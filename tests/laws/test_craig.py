@@ -16,10 +16,12 @@ import math
 import numpy as np
 import pytest
 
+from controllers import _kernel
 from controllers.craig import Craig
 from cosim.cli import main
 from cosim.registry import register
-from ddq_checks import FAST, assert_converges_to_monolithic, assert_matches_sampled_loop, sign_flipped, tracking_error
+from ddq_checks import (FAST, assert_converges_to_monolithic, assert_matches_sampled_loop, assert_twin_equals_the_law,
+                        assert_twin_stops_as_the_python_law, sign_flipped, tracking_error)
 from ddq_loops import continuous, craig, diverged_at, sampled
 from family_runs import SCENARIOS, run
 from twolink_reference import A_TRUE, D_C, GAIN_92, THETA0
@@ -135,3 +137,43 @@ def test_initial_estimate_outside_the_projection_set_is_one_line(tmp_path, capsy
 def test_cosimulation_is_the_sampled_loop():
     """Independently of the blocks: the same sampled loop written from the equations."""
     assert_matches_sampled_loop("craig", craig(epsilon=EPS), THETA0, 1e-3)
+
+
+def test_D_hat_not_positive_definite_stops_the_run_alike_compiled_or_not():
+    """The tutorial's epsilon at 1 kHz (above): the run stops in the law at 0.79 s, with the
+    compiled twin (which hands that instant to the Python law) as without it."""
+    res = assert_twin_stops_as_the_python_law("craig", 0.85, "D(q; theta_hat) is not positive definite", **TUTORIAL)
+    assert 0.75 < diverged_at(res) < 0.85, res.message
+
+
+def test_the_compiled_twin_projects_as_the_python_law():
+    """Where the projection acts (theta_hat in or beyond the layer 0 < g <= delta, the rate pointing
+    out of the set) the twin's rate is the Python law's, for both the partial (g < delta) and
+    the full (g >= delta) removal of the outward component."""
+    b = Craig("controller", Craig.Params(epsilon=EPS, delta=DELTA, Gamma_inv=list(GAIN_92)))
+    rng = np.random.default_rng(11)
+    seen = []
+    for _ in range(20000):
+        u = tuple(rng.uniform(-2, 2, p.size) for p in b.inputs)
+        th = A_TRUE + rng.uniform(-0.5, 0.5, 4)
+        gth = g(th, EPS)
+        if not 0 < gth < 3 * DELTA:
+            continue
+        free = b.Gamma_inv.dot(b.law(1.0, b.signals(1.0, u), th).rho)
+        want = b.derivative(1.0, th, u)
+        if np.array_equal(want, free):   # pointing inwards: not projected
+            continue
+        _, dx, rc = _kernel.evaluate(b, 1.0, th, u)
+        assert rc == 0
+        np.testing.assert_allclose(dx, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+        seen.append(gth)
+        if len(seen) == 20:
+            break
+    assert len(seen) == 20 and min(seen) < DELTA < max(seen), seen
+
+
+def test_the_compiled_twin_equals_the_law_on_a_serial_arm():
+    """No projection set there (only the check of D_hat): the twin's n-joint path on the Puma 560,
+    where some estimates make D_hat indefinite and the twin hands the instant to the Python law."""
+    ok, stopped = assert_twin_equals_the_law("craig", np.random.default_rng(3), draws=40, spread=1.0, model="puma560")
+    assert ok >= 5 and stopped >= 5, (ok, stopped)

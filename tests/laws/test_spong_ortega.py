@@ -11,14 +11,17 @@ fixed-point iteration for q'' has left its stability region, a condition on the 
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
 from controllers.spong_ortega import SpongOrtega
-from ddq_checks import FAST, assert_converges_to_monolithic, assert_matches_sampled_loop, divergence_times, sign_flipped, tracking_error
+from ddq_checks import (FAST, assert_converges_to_monolithic, assert_matches_sampled_loop, assert_twin_equals_the_law,
+                        assert_twin_stops_as_the_python_law, divergence_times, sign_flipped, tracking_error)
 from ddq_loops import continuous, diverged_at, first_unstable_time, spong_ortega
 from family_runs import run
-from twolink_reference import A_TRUE, GAIN_92, THETA0
+from twolink_reference import A_TRUE, D_C, GAIN_92, THETA0
 
 G_SHIPPED = np.array([0.1, 0.05, 0.01, 0.01])
 TUTORIAL = {"controller.params.Gamma_inv": list(GAIN_92)}
@@ -90,3 +93,23 @@ def test_cosimulation_converges_to_the_monolithic_loop():
 def test_cosimulation_is_the_sampled_loop():
     """Independently of the blocks: the same sampled loop written from the equations."""
     assert_matches_sampled_loop("spong_ortega", spong_ortega(THETA0, G=G_SHIPPED), THETA0, 1e-3)
+
+
+def test_a_nominal_model_not_positive_definite_stops_the_run_alike_compiled_or_not():
+    """theta0 = (2.5, 0.8, 0.2, 1.3): det D(q; theta0) = a2 (a1 - a2) - (a3 cos q2 + a4 sin q2)^2 > 0
+    at q2 = 0 but < 0 beyond q2 = 0.937 rad, which the arm reaches at 0.49 s on Example 9.2's
+    trajectory (slow adaptation keeps the loop bounded until then). The run stops in the law, with the compiled twin
+    as without it, at an instant where D(q; theta0) is indeed not positive definite."""
+    theta0 = [2.5, 0.8, 0.2, 1.3]
+    res = assert_twin_stops_as_the_python_law("spong_ortega", 1.0, "the nominal D(q; theta0) is not positive definite",
+                                              **{"controller.params.theta0": theta0,
+                                                 "controller.params.Gamma_inv": [0.01, 0.005, 0.001, 0.001]})
+    assert 0.3 < diverged_at(res) < 1.0, res.message
+    q = [float(v) for v in re.search(r"q = \[([^]]*)\]", res.message).group(1).split()]
+    assert np.linalg.eigvalsh(D_C(theta0, q, q)[0]).min() < 0
+
+
+def test_the_compiled_twin_equals_the_law_on_a_serial_arm():
+    """The twin's n-joint path (a 6 x 6 Cholesky solve for D0^-1 B^T P x) on the Puma 560."""
+    ok, stopped = assert_twin_equals_the_law("spong_ortega", np.random.default_rng(3), model="puma560")
+    assert ok == 20 and stopped == 0   # theta0 = theta: D0 > 0

@@ -1,0 +1,55 @@
+/* Craig, Hsu & Sastry adaptive computed torque, the twin of controllers/craig.py (tutorial
+ * eqs. 42-55, Theorem 1), with its projection keeping D(q; theta_hat) positive definite:
+ *
+ *   a   = q_d'' - K_v e' - K_p e                                           (38, 40)
+ *   tau = D(q; th) a + C(q, q'; th) q' + g(q; th)                          (42, 43)
+ *   th' = Proj(-Gamma^-1 Y(q, q', q'')^T D(q; th)^-1 (e' + lambda_P e))    (49)
+ *   V = x^T P x + theta_tilde^T Gamma theta_tilde,  x = (e, e')            (52)
+ *
+ * with th = theta_hat. Proj is controllers/base.py's (Krstic, Kanellakopoulos & Kokotovic 1995,
+ * App. E) on craig.py's set {g <= 0} of the two-link arm, g(a) = sqrt((2 a2 - a1)^2 + 4 a3^2
+ * + 4 a4^2 + 4 epsilon) - a1: where g > 0 and the rate points outwards, its component along
+ * Gamma^-1 grad g is removed, in the proportion min(1, g / delta).
+ * arg: K_p, K_v, lambda_P (n x n), P (2n x 2n); k: epsilon, delta, whether the set applies (the
+ * model is the two-link arm). x = theta_hat. Returns 1 when D(q; theta_hat) is not positive
+ * definite: the Python law reports the divergence. */
+#include <math.h>
+
+#include "law.h"
+#include "pd_adaptive.h"
+
+/* the projection of the rate dx (p = 4: a1..a4), as base.py's AdaptiveController._rate */
+static void project(const law_ctx *c, const double *th, double *dx)
+{
+    const double epsilon = c->k[0], delta = c->k[1];
+    const double a1 = th[0], a2 = th[1], a3 = th[2], a4 = th[3];
+    const double b = 2.0 * a2 - a1, R = sqrt(b * b + 4.0 * (a3 * a3 + a4 * a4 + epsilon));
+    const double g = R - a1, dg[4] = {-b / R - 1.0, 2.0 * b / R, 4.0 * a3 / R, 4.0 * a4 / R};
+    if (!(g > 0.0)) return;
+    const double gr = law_dot(4, dg, dx);
+    if (!(gr > 0.0)) return;
+    double Gdg[4];
+    law_matvec(4, 4, c->Gamma_inv, dg, Gdg);
+    const double cg = fmin(1.0, g / delta), k = gr / law_dot(4, dg, Gdg);
+    for (int j = 0; j < 4; j++) dx[j] = dx[j] - cg * Gdg[j] * k;
+}
+
+int law_kernel(const law_ctx *c, const law_signals *s, const double *x, double *y, double *dx)
+{
+    const int n = c->n, p = c->p;
+    const double *K_p = c->arg[0], *K_v = c->arg[1], *lambda_P = c->arg[2];
+    double a[LAW_MAX_N], sP[LAW_MAX_N], DinvsP[LAW_MAX_N], tau[LAW_MAX_N];
+    double Dh[LAW_MAX_N * LAW_MAX_N], Y[LAW_MAX_N * LAW_MAX_P], rho[LAW_MAX_P];
+
+    pd_outer(n, K_p, K_v, s, a);                                 /* (38, 40) */
+    lm_inertia(c->model, x, s->q, Dh);
+    pd_BtPx(n, lambda_P, s, sP);
+    if (law_solve_pd(n, Dh, sP, DinvsP)) return 1;               /* D_hat not positive definite */
+    lm_regressor(c->model, s->q, s->dq, s->dq, s->ddq, Y);       /* Y(q, q', q'') */
+    lm_torque(c->model, x, s->q, s->dq, s->dq, a, tau);          /* (42, 43) */
+    law_matTvec(n, p, Y, DinvsP, rho);
+    for (int j = 0; j < p; j++) rho[j] = -rho[j];                /* (49) */
+    law_adaptive_end(c, tau, x, pd_error_quadratic(n, c->arg[3], s), rho, y, dx);   /* (52) */
+    if (c->k[2] != 0.0) project(c, x, dx);
+    return 0;
+}
