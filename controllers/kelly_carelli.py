@@ -39,7 +39,7 @@ import numpy as np
 from cosim.params import Gain
 from cosim.registry import register
 
-from .base import AdaptiveController, Law
+from .base import AdaptiveController, Kernel, Law
 
 
 @register("kelly_carelli")
@@ -48,6 +48,7 @@ class KellyCarelli(AdaptiveController):
     Measures q, dq."""
 
     units = {"K_p": "1/s2", "K_v": "1/s", "w": "rad/s"}
+    kernel = Kernel("kelly_carelli", args=("K_p", "K_v"), scalars=("w",))   # kernels/kelly_carelli.c
 
     class Params(AdaptiveController.Params):
         K_p: Gain = 400.0

@@ -38,7 +38,7 @@ import numpy as np
 from cosim.params import Gain
 from cosim.registry import register
 
-from .base import AdaptiveController, Law
+from .base import AdaptiveController, Kernel, Law
 from .outer_loop import LinearSystem, outer_loop
 
 
@@ -49,6 +49,8 @@ class SadeghHorowitz(AdaptiveController):
     units = {"L0": "1/s", "L1": "1/s2", "L2": "1/s3", "K_D": "N.m.s/rad",
              "L_s": "L(s) on e, in place of L0, L1, L2"}
     PSD = AdaptiveController.PSD + ("L1", "L2")
+    # controllers/kernels/sadegh_horowitz.c, on the realised L(s) (C, D, A, B): every L(s) runs compiled
+    kernel = Kernel("sadegh_horowitz", args=("K_D", "L_C", "L_D", "L_A", "L_B"))
 
     class Params(AdaptiveController.Params):
         L0: Gain = 15.0
@@ -62,6 +64,7 @@ class SadeghHorowitz(AdaptiveController):
             hurwitz_check(self.L0, self.L1, self.L2)
         order = 3 if np.any(self.L2) else 2 if np.any(self.L1) else 1   # the integrators in use
         self.L = outer_loop(self, [self.L0, self.L1, self.L2][:order])
+        self.L_C, self.L_D, self.L_A, self.L_B = self.L.C, self.L.D, self.L.A, self.L.B   # the twin's
 
     def initial_states(self, s):
         return {"z": np.zeros(self.L.ns)}                  # (z1, z2) = (int e, int z1), or L_s's

@@ -105,6 +105,40 @@ void law_adaptive_end(const law_ctx *c, const double *tau, const double *theta_h
     law_matvec(p, p, c->Gamma_inv, rho, dx);
 }
 
+void law_slotine_li_end(const law_ctx *c, const law_signals *s, const double *K_D, const double *v,
+                        const double *a, const double *r, const double *theta_hat, double *y, double *dx)
+{
+    const int n = c->n, p = c->p;
+    double tau[LAW_MAX_N], Kr[LAW_MAX_N], Y[LAW_MAX_N * LAW_MAX_P], rho[LAW_MAX_P];
+    lm_regressor(c->model, s->q, s->dq, v, a, Y);      /* (96) */
+    law_matvec(n, p, Y, theta_hat, tau);
+    law_matvec(n, n, K_D, r, Kr);
+    for (int i = 0; i < n; i++) tau[i] -= Kr[i];       /* (94) */
+    law_matTvec(n, p, Y, r, rho);
+    for (int j = 0; j < p; j++) rho[j] = -rho[j];      /* (97): theta_hat' = -Gamma^-1 Y^T r */
+    law_adaptive_end(c, tau, theta_hat, lm_kinetic(c->model, c->theta, s->q, r), rho, y, dx);
+}
+
+/* y = M x + N u (M: rows x m, N: rows x k), the two sums apart and then added */
+static void affine(int rows, int m, const double *M, const double *x, int k, const double *N,
+                   const double *u, double *y)
+{
+    for (int i = 0; i < rows; i++) {
+        double a = 0.0, b = 0.0;
+        for (int j = 0; j < m; j++) a += M[i * m + j] * x[j];
+        for (int j = 0; j < k; j++) b += N[i * k + j] * u[j];
+        y[i] = a + b;
+    }
+}
+
+void law_outer_loop(int n, int ns, const double *C, const double *D, const double *A, const double *B,
+                    const double *z, const double *e, const double *de, double *Le, double *sLe, double *dz)
+{
+    affine(ns, ns, A, z, n, B, e, dz);
+    affine(n, ns, C, z, n, D, e, Le);
+    affine(n, ns, C, dz, n, D, de, sLe);
+}
+
 /* ---- the two-link arm of Slotine & Li (cosim/robots/twolink.py), parameters a1..a4 ---- */
 
 static void twolink_regressor(const double *q, const double *dq, const double *v, const double *a,

@@ -100,4 +100,16 @@ int law_solve_pd(int n, const double *D, const double *b, double *x);
 void law_adaptive_end(const law_ctx *c, const double *tau, const double *theta_hat, double V_err,
                       const double *rho, double *y, double *dx);
 
+/* The end of a law of Slotine-Li's form (eqs. 94, 96, 97, 86) from its v, a and r = q' - v:
+ * tau = Y(q, q', v, a) theta_hat - K_D r, theta_hat' = -Gamma^-1 Y^T r, V = 1/2 r^T D r + V_theta,
+ * as law_adaptive_end packs them. */
+void law_slotine_li_end(const law_ctx *c, const law_signals *s, const double *K_D, const double *v,
+                        const double *a, const double *r, const double *theta_hat, double *y, double *dx);
+
+/* A proper outer loop L(s) on e as controllers/outer_loop.py realises it (k = 0), ns states z:
+ * z' = A z + B e, L e = C z + D e, s L e = C z' + D e' (C: n x ns, D: n x n, A: ns x ns, B: ns x n;
+ * each product summed apart and then added, as numpy's C.dot(z) + D.dot(e)). */
+void law_outer_loop(int n, int ns, const double *C, const double *D, const double *A, const double *B,
+                    const double *z, const double *e, const double *de, double *Le, double *sLe, double *dz);
+
 #endif

@@ -9,10 +9,9 @@
 
 int law_kernel(const law_ctx *c, const law_signals *s, const double *x, double *y, double *dx)
 {
-    const int n = c->n, p = c->p;
+    const int n = c->n;
     const double *Lambda = c->arg[0], *K_D = c->arg[1];
-    double v[LAW_MAX_N], a[LAW_MAX_N], r[LAW_MAX_N], tau[LAW_MAX_N], Kr[LAW_MAX_N];
-    double Y[LAW_MAX_N * LAW_MAX_P], rho[LAW_MAX_P];
+    double v[LAW_MAX_N], a[LAW_MAX_N], r[LAW_MAX_N];
 
     law_matvec(n, n, Lambda, s->e, v);
     law_matvec(n, n, Lambda, s->de, a);
@@ -21,12 +20,6 @@ int law_kernel(const law_ctx *c, const law_signals *s, const double *x, double *
         a[i] = s->ddq_d[i] - a[i];
         r[i] = s->dq[i] - v[i];                        /* (91) */
     }
-    lm_regressor(c->model, s->q, s->dq, v, a, Y);      /* (96) */
-    law_matvec(n, p, Y, x, tau);
-    law_matvec(n, n, K_D, r, Kr);
-    for (int i = 0; i < n; i++) tau[i] -= Kr[i];       /* (94) */
-    law_matTvec(n, p, Y, r, rho);
-    for (int j = 0; j < p; j++) rho[j] = -rho[j];      /* (97): theta_hat' = -Gamma^-1 Y^T r */
-    law_adaptive_end(c, tau, x, lm_kinetic(c->model, c->theta, s->q, r), rho, y, dx);
+    law_slotine_li_end(c, s, K_D, v, a, r, x, y, dx);  /* (94, 96, 97, 86) */
     return 0;
 }

@@ -16,8 +16,9 @@ import pytest
 
 import cosim
 from controllers import _kernel
-from controllers.base import AdaptiveController, TrackingController
+from controllers.base import TrackingController
 from cosim import registry
+from kernel_checks import assert_twin_equals_python
 
 ROOT = Path(__file__).resolve().parents[2]
 TWINS = sorted(name for name in registry.names() if isinstance(registry.get(name), type)
@@ -49,37 +50,50 @@ def _block(name: str, **params):
 
 @pytest.mark.parametrize("name", TWINS)
 def test_twin_equals_the_python_law_at_random_instants(name):
-    b = _block(name)
-    rng = np.random.default_rng(7)
-    for _ in range(20):
-        u = tuple(rng.uniform(-2, 2, p.size) for p in b.inputs)
-        x = np.asarray(b.initial_state(), float)
-        if isinstance(b, AdaptiveController):
-            b._initial_x(b.signals(0.0, u))
-            x = x + rng.uniform(-0.5, 0.5, x.size)
-            if b._layout:
-                b.state.bind(x)
-        t = float(rng.uniform(0, 5))
-        want = b.output(t, x, u)
-        dx_want = b.derivative(t, x, u) if x.size else np.zeros(0)
-        got, dx, rc = _kernel.evaluate(b, t, x, u)
-        assert rc == 0
-        for p, w, g in zip(b.outputs, want, got):
-            np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-12 * (1 + np.abs(w).max()), err_msg=p.name)
-        np.testing.assert_allclose(dx, dx_want, rtol=1e-12, atol=1e-12 * (1 + np.abs(dx_want).max()))
+    assert_twin_equals_python(_block(name))
+
+
+# configurations other than the defaults that a twin runs: (law, params)
+VARIANTS = [
+    ("kelly_carelli", {"K_p": [[400.0, 30.0], [30.0, 300.0]], "K_v": [[40.0, 5.0], [5.0, 30.0]], "w": 20.0,
+                       "Gamma_inv": [[0.03, 0.01, 0, 0], [0.01, 0.05, 0, 0], [0, 0, 0.1, 0], [0, 0, 0, 0.3]]}),
+    ("sadegh_horowitz", {"L1": 0.0, "L2": 0.0}),                    # L(s) = L0: no integrator states
+    ("sadegh_horowitz", {"L0": [15.0, 20.0], "L1": [50.0, 75.0], "L2": 0.0}),   # one integrator
+    ("sadegh_horowitz", {"L_s": {"num": [[20.0, 100.0], [15.0, 75.0, 125.0]],  # a real pole, and PID
+                                 "den": [[1.0, 2.0], [1.0, 0.0, 0.0]]}}),
+    ("sadegh_horowitz", {"L_s": {"A": [[-1.0, 0.5], [0.0, -2.0]], "B": [[1.0, 0.0], [0.3, 1.0]],   # coupled
+                                 "C": [[2.0, 0.1], [0.0, 3.0]], "D": [[10.0, 1.0], [1.0, 12.0]]}}),
+]
+
+
+@pytest.mark.parametrize("name, params", VARIANTS, ids=[f"{n}-{i}" for i, (n, _) in enumerate(VARIANTS)])
+def test_twin_equals_the_python_law_in_other_configurations(name, params):
+    b = _block(name, **params)
+    assert b.kernel_refusal() is None
+    assert_twin_equals_python(b, seed=11)
 
 
 @pytest.mark.parametrize("name", TWINS)
 def test_twin_runs_the_shipped_scenario_as_the_python_law(name, bound):
+    assert_runs_as_the_python_law(name, 1.5, {}, bound)
+
+
+def assert_runs_as_the_python_law(name: str, t_end: float, overrides: dict, bound: list) -> None:
+    """The law's scenario with ``overrides``, compiled (the twin must bind) and not: the same run."""
     scn = ROOT / "scenarios" / f"{name}_2link.toml"
-    fast = cosim.run(scn, t_end=1.5, log=False)
+    fast = cosim.run(scn, t_end=t_end, log=False, overrides=overrides)
     assert bound == [None], f"the twin did not run: {bound}"
-    slow = cosim.run(scn, t_end=1.5, log=False, overrides={"controller.params.compiled": False})
+    slow = cosim.run(scn, t_end=t_end, log=False, overrides={**overrides, "controller.params.compiled": False})
     assert bound == [None]   # compiled = false never asks for it
     assert fast.status == slow.status == "completed"
     for port in [k for k in slow.signals if k.startswith(("controller.", "robot."))]:
         w, g = slow[port], fast[port]
         np.testing.assert_allclose(g, w, rtol=0, atol=1e-9 * (1 + np.abs(w).max()), err_msg=port)
+
+
+def test_a_general_L_s_runs_compiled_as_the_python_law(bound):
+    L_s = VARIANTS[3][1]["L_s"]   # (20 s + 100) / (s + 2) on joint 1, the PID on joint 2
+    assert_runs_as_the_python_law("sadegh_horowitz", 1.0, {"controller.params.L_s": L_s}, bound)
 
 
 def test_a_python_only_feature_runs_the_python_law(bound):
