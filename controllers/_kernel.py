@@ -5,7 +5,7 @@ names it with ``kernel = Kernel("slotine_li", args=("Lambda", "K_D"))``: the C f
 block attributes its ``c->arg[i]`` (arrays) and ``c->k[i]`` (scalars) are, in that order. The
 block runs the twin in place of its ``io`` and ``advance`` when ``kernel_refusal()`` finds no
 reason not to (a feature only the Python law has, a model without a C form, ``compiled = false``);
-it gives the same outputs and states (tests/controllers/test_kernels.py). An instant at which the
+it gives the same outputs and states (tests/laws/test_kernels.py). An instant at which the
 twin returns non-zero is computed by the Python law, which then reports what is wrong.
 """
 

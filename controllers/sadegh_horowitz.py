@@ -38,7 +38,7 @@ import numpy as np
 from cosim.params import Gain
 from cosim.registry import register
 
-from .base import AdaptiveController, Law
+from .base import AdaptiveController, Kernel, Law
 from .outer_loop import LinearSystem, outer_loop
 
 
@@ -49,6 +49,8 @@ class SadeghHorowitz(AdaptiveController):
     units = {"L0": "1/s", "L1": "1/s2", "L2": "1/s3", "K_D": "N.m.s/rad",
              "L_s": "L(s) on e, in place of L0, L1, L2"}
     PSD = AdaptiveController.PSD + ("L1", "L2")
+    # controllers/kernels/sadegh_horowitz.c, on the realised L(s): every L(s) runs compiled
+    kernel = Kernel("sadegh_horowitz", args=("K_D", "L.k", "L.A", "L.B", "L.C", "L.D"))
 
     class Params(AdaptiveController.Params):
         L0: Gain = 15.0

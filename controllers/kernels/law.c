@@ -143,6 +143,20 @@ void law_lti_sy(const law_lti *G, const double *x, const double *e, const double
     }
 }
 
+void law_slotine_li_end(const law_ctx *c, const law_signals *s, const double *K_D, const double *v,
+                        const double *a, const double *r, const double *theta_hat, double *y, double *dx)
+{
+    const int n = c->n, p = c->p;
+    double tau[LAW_MAX_N], Kr[LAW_MAX_N], Y[LAW_MAX_N * LAW_MAX_P], rho[LAW_MAX_P];
+    lm_regressor(c->model, s->q, s->dq, v, a, Y);      /* (96) */
+    law_matvec(n, p, Y, theta_hat, tau);
+    law_matvec(n, n, K_D, r, Kr);
+    for (int i = 0; i < n; i++) tau[i] -= Kr[i];       /* (94) */
+    law_matTvec(n, p, Y, r, rho);
+    for (int j = 0; j < p; j++) rho[j] = -rho[j];      /* (97): theta_hat' = -Gamma^-1 Y^T r */
+    law_adaptive_end(c, tau, theta_hat, lm_kinetic(c->model, c->theta, s->q, r), rho, y, dx);
+}
+
 /* ---- the two-link arm of Slotine & Li (cosim/robots/twolink.py), parameters a1..a4 ---- */
 
 static void twolink_regressor(const double *q, const double *dq, const double *v, const double *a,

@@ -5,7 +5,7 @@
  * arrays, which the block runs per step in its place when the configuration allows it (the
  * Python law's kernel_refusal() says when not). A Python step of a law is some ten numpy calls on
  * 2- to 6-vectors, each about a microsecond whatever the size; the twin is one call.
- * tests/controllers/test_kernels.py checks every twin against its Python law.
+ * tests/laws/test_kernels.py checks every twin against its Python law.
  *
  * A twin defines one function, law_kernel(), compiled together with law.c (the per-step driver
  * and the robot models below) and fmus/serial_arm/arm_dynamics.c into its own shared library.
@@ -115,5 +115,11 @@ void law_lti_sy(const law_lti *G, const double *x, const double *e, const double
  * dx[0:p] = Gamma^-1 rho (eq. 97's form; the law fills any extra states' rates after p). */
 void law_adaptive_end(const law_ctx *c, const double *tau, const double *theta_hat, double V_err,
                       const double *rho, double *y, double *dx);
+
+/* The end of a law of Slotine-Li's form (eqs. 94, 96, 97, 86) from its v, a and r = q' - v:
+ * tau = Y(q, q', v, a) theta_hat - K_D r, theta_hat' = -Gamma^-1 Y^T r, V = 1/2 r^T D r + V_theta,
+ * as law_adaptive_end packs them. */
+void law_slotine_li_end(const law_ctx *c, const law_signals *s, const double *K_D, const double *v,
+                        const double *a, const double *r, const double *theta_hat, double *y, double *dx);
 
 #endif
