@@ -183,10 +183,12 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--t-end", type=float, default=10.0)
     ap.add_argument("--law", action="append", help="only this law (repeatable)")
+    # "at 1 kHz": the real-time factor of the same cost per step at 1 kHz (the condition;
+    # amestegui's scenario ships 2 kHz, see its header)
     a = ap.parse_args()
     import cosim
 
-    print(f"{'law':<20} {'cpu s':>7} {'x real time':>12} {'us/step':>8} {'controller us/step':>19} "
+    print(f"{'law':<20} {'cpu s':>7} {'x real time':>12} {'at 1 kHz':>9} {'us/step':>8} {'controller us/step':>19} "
           f"{'python law us/step':>19}  status")
     with tempfile.TemporaryDirectory() as out:
         scns = [(n, p) for n, p in law_scenarios() if not a.law or n in a.law]
@@ -203,16 +205,17 @@ def main() -> None:
             steps = res.metrics["steps"]
             cost = controller_cost(res, scn, 5000)
             py = controller_cost(res, scn, 5000, compiled=False)
-            print(f"{name:<20} {best:7.3f} {res.metrics['sim_time'] / best:12.1f} "
-                  f"{best / max(steps, 1) * 1e6:8.1f} {cost:19.1f} {py:19.1f}  {res.status}")
+            us = best / max(steps, 1) * 1e6
+            print(f"{name:<20} {best:7.3f} {res.metrics['sim_time'] / best:12.1f} {1e3 / us:9.1f} "
+                  f"{us:8.1f} {cost:19.1f} {py:19.1f}  {res.status}")
             if name == "slotine_li":
                 floor = (res, scn, cost)
         if floor is not None:
             res, scn, cost = floor
             numpy_us, floats_us, err = floor_cost(res, scn, 5000)
-            print(f"{'floor: numpy':<20} {'':7} {'':12} {'':8} {numpy_us:19.1f} {'':19}  Slotine-Li by hand, "
+            print(f"{'floor: numpy':<20} {'':7} {'':12} {'':9} {'':8} {numpy_us:19.1f} {'':19}  Slotine-Li by hand, "
                   f"no framework: the block costs {cost / numpy_us:.2f}x")
-            print(f"{'floor: floats':<20} {'':7} {'':12} {'':8} {floats_us:19.1f} {'':19}  the same on Python "
+            print(f"{'floor: floats':<20} {'':7} {'':12} {'':9} {'':8} {floats_us:19.1f} {'':19}  the same on Python "
                   f"floats: {cost / floats_us:.2f}x (tau within {err:.1e} N.m of the block's)")
 
 
