@@ -74,7 +74,7 @@ def library(name: str) -> ctypes.CDLL:
     if not src.is_file():
         raise BuildError(f"no compiled twin {src} for the law '{name}'")
     files = [src, KERNELS / "law.c"]
-    inputs = [*files, KERNELS / "law.h", ARM_DIR / "arm_dynamics.c", ARM_DIR / "arm_dynamics.h",
+    inputs = [*files, *sorted(KERNELS.glob("*.h")), ARM_DIR / "arm_dynamics.c", ARM_DIR / "arm_dynamics.h",
               COMMON / "friction.h"]
     cc = compiler(f"the compiled twin of the law '{name}'")
     flags = (*BASE_CFLAGS, "-fno-math-errno")

@@ -42,9 +42,10 @@ import numpy as np
 from cosim.params import Gain, ParamGain
 from cosim.registry import register
 
+from ._kernel import Kernel
 from ._linalg import eigvalsh, inv
 from .base import AdaptiveController, Law
-from .middleton_goodwin import MiddletonGoodwin
+from .middleton_goodwin import MiddletonGoodwin, filter_refusal
 
 
 @register("composite")
@@ -63,6 +64,8 @@ class Composite(AdaptiveController):
         lambda0: float = 2.0
         k0: float = 1.0
         Gamma_inv: ParamGain | None = None        # the gain is F (F0 at t = 0)
+
+    kernel = Kernel("composite", args=("Lambda", "K_D"), scalars=("w", "_ls", "_forget", "lambda0", "k0"))
 
     Y_D = MiddletonGoodwin.Y_D
     Y_Ddot = MiddletonGoodwin.Y_Ddot
@@ -88,6 +91,9 @@ class Composite(AdaptiveController):
         self._ls = P.estimator != "gradient"
         self._forget = P.estimator == "forgetting"
         self._F = self.F0
+
+    def kernel_refusal(self):
+        return super().kernel_refusal() or filter_refusal(self)
 
     def initial_states(self, s):
         x = self.initial_states_filters(s)

@@ -58,8 +58,19 @@ import numpy as np
 from cosim.params import Gain
 from cosim.registry import register
 
+from cosim.robots.twolink import SlotineLi2Link
+
+from ._kernel import Kernel
 from ._linalg import solve
 from .base import AdaptiveController, Law
+
+
+def filter_refusal(block: AdaptiveController) -> str | None:
+    """Why a filtered-regressor law (this one, composite) runs in Python on its model: the twins'
+    filter (kernels/filtered_regressor.h) has only the two-link arm's closed-form Y_Ddot."""
+    if type(block.model) is not SlotineLi2Link:
+        return f"the model {block.params.model}: only in the Python law (the compiled twin has the two-link arm only)"
+    return None
 
 
 @register("middleton_goodwin")
@@ -70,6 +81,8 @@ class MiddletonGoodwin(AdaptiveController):
     units = {"K_p": "1/s2", "K_v": "1/s", "w": "rad/s"}
     V_theta_scale = 1.0                   # V = theta_tilde^T Gamma theta_tilde
     epsilon = 0.1                         # margin of the projection set (D_hat >= epsilon / ...)
+    kernel = Kernel("middleton_goodwin", args=("K_p", "K_v"),
+                    scalars=("w", "kappa", "epsilon", "projection_delta"))
 
     class Params(AdaptiveController.Params):
         K_p: Gain = 100.0
@@ -89,6 +102,9 @@ class MiddletonGoodwin(AdaptiveController):
         self.w, self.kappa = P.w, P.kappa
         self._zero = np.zeros(self.n)
         self._twolink = self.params.model == "slotine_li_2link"
+
+    def kernel_refusal(self):
+        return super().kernel_refusal() or filter_refusal(self)
 
     def theta_hat_initial(self):
         th = self.vector("theta_hat0", self.params.theta_hat0, self.model.theta if not self._twolink

@@ -21,6 +21,7 @@ import pytest
 
 from controllers.composite import Composite
 from family_runs import assert_converges_to_monolithic, assert_flipped_update_diverges, run, sign_flipped
+from twin_checks import assert_twin_equals_python_at, assert_twin_runs_as_python
 from twolink_reference import (A_TRUE, GAIN_92, D_C, Y, filtered_regressor_rates, forward, slotine_li_signals,
                                solve, trajectory)
 
@@ -119,3 +120,41 @@ def test_parameters_are_checked():
     with pytest.raises(ValueError, match="need a constant diagonal gain"):
         Composite("c", Composite.Params(theta_max=np.full(4, 10.0)))
     Composite("c", Composite.Params(estimator="gradient", theta_max=np.full(4, 10.0)))
+
+
+@pytest.mark.parametrize("estimator", ["least_squares", "gradient", "forgetting"])
+def test_the_compiled_twin_is_the_python_law_for_each_estimator(estimator):
+    """At random instants, with F^-1 symmetric positive definite of smallest eigenvalue on both
+    sides of 1 / k0 (forgetting on and off)."""
+    b = Composite("controller", Composite.Params(estimator=estimator, F0=list(GAIN_92)))
+    rng = np.random.default_rng(11)
+    lam_min = []
+    for _ in range(12):
+        u = tuple(rng.uniform(-2, 2, p.size) for p in b.inputs)
+        x = b._initial_x(b.signals(0.0, u)) + rng.uniform(-0.5, 0.5, b.p + 10 + (16 if estimator != "gradient" else 0))
+        if estimator != "gradient":
+            M = rng.normal(size=(4, 4))
+            Fi = rng.uniform(0.05, 5.0) * M @ M.T + 0.1 * np.eye(4)
+            x[-16:] = Fi.ravel()
+            lam_min.append(np.linalg.eigvalsh(Fi)[0])
+        assert_twin_equals_python_at(b, float(rng.uniform(0, 5)), x, u)
+    if estimator == "forgetting":
+        assert min(lam_min) < 1.0 / b.params.k0 < max(lam_min)
+
+
+@pytest.mark.parametrize("estimator", ["gradient", "forgetting"])
+def test_the_compiled_twin_runs_each_estimator_as_the_python_law(estimator):
+    assert_twin_runs_as_python("composite", 1.0, controller_estimator=estimator).status == "completed"
+
+
+def test_forgetting_faster_than_the_step_diverges_alike_compiled_and_in_python():
+    """lambda0 h > 1 takes F^-1 through zero and then to overflow (V not finite at 1.01 s), and the twin reports it as the
+    Python law does (same time, same message)."""
+    res = assert_twin_runs_as_python("composite", 1.2, controller_estimator="forgetting", controller_lambda0=3000.0)
+    assert res.status == "diverged"
+
+
+def test_a_model_without_the_twins_filter_runs_the_python_law():
+    assert Composite("c").kernel_refusal() is None
+    why = Composite("c", Composite.Params(model="puma560")).kernel_refusal()
+    assert why is not None and "puma560" in why

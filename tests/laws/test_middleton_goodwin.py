@@ -26,6 +26,7 @@ import pytest
 from controllers.middleton_goodwin import MiddletonGoodwin
 from cosim.registry import register
 from family_runs import assert_converges_to_monolithic, assert_flipped_update_diverges, run, sign_flipped
+from twin_checks import assert_twin_equals_python_at, assert_twin_runs_as_python
 from twolink_reference import A_TRUE, GAIN_92, THETA0, D_C, Y, filtered_regressor_rates, forward, solve, trajectory
 
 KP, KV, W, EPS_SET, DELTA = 100.0, 20.0, 20.0, 0.1, 0.01
@@ -155,3 +156,41 @@ def test_parameters_are_checked():
     with pytest.raises(ValueError, match="w must be > 0"):
         MiddletonGoodwin("c", MiddletonGoodwin.Params(w=0.0))
     assert MiddletonGoodwin("c").initial_state().size == 4 + 8 + 2      # theta_hat, Z, tau_f
+
+
+def test_the_compiled_twin_is_the_python_law_inside_outside_and_on_the_projection_boundary():
+    """At random instants with kappa > 0 and theta_hat drawn about the set's boundary g = 0, so that
+    the projection (g > 0 and theta_hat' pointing outwards) acts at some and not at others."""
+    b = MiddletonGoodwin("controller", MiddletonGoodwin.Params(kappa=1e-4))
+    rng = np.random.default_rng(5)
+    projected = []
+    for _ in range(24):
+        u = tuple(rng.uniform(-2, 2, p.size) for p in b.inputs)
+        x = b._initial_x(b.signals(0.0, u)) + rng.uniform(-0.5, 0.5, 14)
+        a1, a2, phi = rng.uniform(2.5, 3.5), rng.uniform(0.8, 1.2), rng.uniform(0, 2 * math.pi)
+        rad = math.sqrt(max(a2 * (a1 - a2) - EPS_SET, 0.0)) * (1 + rng.uniform(-0.01, 0.01))
+        x[:4] = a1, a2, rad * math.cos(phi), rad * math.sin(phi)
+        t = float(rng.uniform(0, 5))
+        assert_twin_equals_python_at(b, t, x, u)
+        L = b.law(t, b.signals(t, u), x[:4])
+        projected.append(not np.allclose(b.derivative(t, x, u)[:4], b.Gamma_inv @ L.rho, rtol=1e-9))
+    assert 0 < sum(projected) < len(projected), projected
+
+
+def test_the_compiled_twin_runs_the_normalised_gradient_as_the_python_law():
+    res = assert_twin_runs_as_python("middleton_goodwin", 1.0, controller_kappa=1e-4)
+    assert res.status == "completed"
+
+
+def test_a_divergent_gain_diverges_alike_compiled_and_in_python():
+    """Gamma^-1 1000 times the default: tau exceeds its bound within 10 ms, the same step and
+    message with the twin (which hands an instant of a non-finite D_hat to the Python law) as
+    with the Python law."""
+    res = assert_twin_runs_as_python("middleton_goodwin", 0.1, controller_Gamma_inv=list(1000 * GAIN_92))
+    assert res.status == "diverged" and "controller.tau exceeds" in res.message
+
+
+def test_a_model_without_the_twins_filter_runs_the_python_law():
+    assert MiddletonGoodwin("c").kernel_refusal() is None
+    why = MiddletonGoodwin("c", MiddletonGoodwin.Params(model="puma560")).kernel_refusal()
+    assert why is not None and "puma560" in why

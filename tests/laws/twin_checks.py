@@ -1,0 +1,44 @@
+"""A law's compiled twin against its Python law in a configuration of the law's own tests (the
+shipped defaults are checked for every twin in test_kernels.py): at one instant of chosen states,
+and along a closed-loop run, where both must end alike (status, message) and agree to rounding."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from controllers import _kernel
+from family_runs import run
+
+
+def assert_twin_equals_python_at(block, t: float, x: np.ndarray, u: tuple) -> None:
+    """Outputs and state rates of the twin and of the Python law at (t, x, u), to 1e-12."""
+    block.state.bind(x)
+    want = block.output(t, x, u)
+    dx_want = block.derivative(t, x, u)
+    got, dx, rc = _kernel.evaluate(block, t, x, u)
+    assert rc == 0
+    for port, w, g in zip(block.outputs, want, got):
+        np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-12 * (1 + np.abs(w).max()), err_msg=port.name)
+    np.testing.assert_allclose(dx, dx_want, rtol=1e-12, atol=1e-12 * (1 + np.abs(dx_want).max()))
+
+
+def assert_twin_runs_as_python(law: str, t_end: float, **overrides):
+    """The law's scenario (``family_runs.run``) with its twin and with the Python law: the same
+    end and the same signals to 1e-9 of their range. Returns the compiled run."""
+    seen, real = [], _kernel.bind
+    _kernel.bind = lambda block, spec: seen.append(real(block, spec)) or seen[-1]
+    try:
+        fast = run(law, t_end, **overrides)
+    finally:
+        _kernel.bind = real
+    assert seen == [None], f"the twin did not run: {seen}"
+    slow = run(law, t_end, controller_compiled=False, **overrides)
+    assert fast.status == slow.status and fast.message == slow.message, (fast.message, slow.message)
+    for port in [k for k in slow.signals if k.startswith(("controller.", "robot."))]:
+        w, g = slow[port], fast[port]
+        assert g.shape == w.shape, port
+        if slow.status != "completed":   # up to the blow-up, which amplifies rounding without bound
+            keep = np.all(np.abs(w.reshape(len(w), -1)) < 1e6, axis=1)
+            w, g = w[keep], g[keep]
+        np.testing.assert_allclose(g, w, rtol=0, atol=1e-9 * (1 + np.abs(w).max()), err_msg=port)
+    return fast
