@@ -67,9 +67,11 @@ from .base import AdaptiveController, Law
 
 def filter_refusal(block: AdaptiveController) -> str | None:
     """Why a filtered-regressor law (this one, composite) runs in Python on its model: the twins'
-    filter (kernels/filtered_regressor.h) has only the two-link arm's closed-form Y_Ddot."""
-    if type(block.model) is not SlotineLi2Link:
-        return f"the model {block.params.model}: only in the Python law (the compiled twin has the two-link arm only)"
+    filter (kernels/filtered_regressor.h) has the two-link arm (gravity-free, closed-form Y_Ddot)
+    and serial arms in base parameters (gravity, Y_Ddot by the central difference) only."""
+    m = block.model
+    if type(m) is not SlotineLi2Link and (getattr(m, "gravity_free", False) or hasattr(m, "regressor_Ddot")):
+        return f"the model {block.params.model}: its Y_D or Y_Ddot only in the Python law"
     return None
 
 
@@ -104,7 +106,10 @@ class MiddletonGoodwin(AdaptiveController):
         self._twolink = self.params.model == "slotine_li_2link"
 
     def kernel_refusal(self):
-        return super().kernel_refusal() or filter_refusal(self)
+        why = super().kernel_refusal() or filter_refusal(self)
+        if why is None and self._twolink != (type(self.model) is SlotineLi2Link):   # the twin's projection
+            return f"the model {self.params.model}: its projection set only in the Python law"
+        return why
 
     def theta_hat_initial(self):
         th = self.vector("theta_hat0", self.params.theta_hat0, self.model.theta if not self._twolink

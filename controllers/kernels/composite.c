@@ -10,60 +10,20 @@
  *   V = 1/2 r^T D r + 1/2 theta_tilde^T F^-1 theta_tilde (F0^-1 for the gradient)
  *
  * arg: Lambda, K_D (n x n). k: w, least squares or forgetting (1/0), forgetting (1/0), lambda0, k0.
- * x = (theta_hat, Z (n x p), tau_f, F^-1 (p x p, least squares and forgetting only)). */
+ * x = (theta_hat, Z (n x p), tau_f, F^-1 (p x p, least squares and forgetting only)).
+ * F rho is solved from F^-1 (the Python law forms F = inv(F^-1): the same to rounding). */
 #include <math.h>
 #include <string.h>
 
 #include "filtered_regressor.h"
+#include "lu.h"
 #include "slotine_li.h"
 
-/* A^-1 (p x p) by LU with partial pivoting, as numpy's inv (A need not be symmetric: the
- * block's state may be anything). Returns -1 when A is singular (the Python law then raises). */
-static int inverse(int p, const double *A, double *X)
-{
-    double LU[LAW_MAX_P * LAW_MAX_P];
-    int piv[LAW_MAX_P];
-    memcpy(LU, A, (size_t)p * p * sizeof(double));
-    for (int k = 0; k < p; k++) {
-        int m = k;
-        for (int i = k + 1; i < p; i++)
-            if (fabs(LU[i * p + k]) > fabs(LU[m * p + k])) m = i;
-        piv[k] = m;
-        if (!(LU[m * p + k] != 0.0) || !isfinite(LU[m * p + k])) return -1;
-        if (m != k)
-            for (int j = 0; j < p; j++) {
-                double t = LU[k * p + j];
-                LU[k * p + j] = LU[m * p + j];
-                LU[m * p + j] = t;
-            }
-        for (int i = k + 1; i < p; i++) {
-            const double l = LU[i * p + k] / LU[k * p + k];
-            LU[i * p + k] = l;
-            for (int j = k + 1; j < p; j++) LU[i * p + j] -= l * LU[k * p + j];
-        }
-    }
-    for (int col = 0; col < p; col++) {          /* column col of A^-1: LU x = P e_col */
-        double b[LAW_MAX_P];
-        for (int i = 0; i < p; i++) b[i] = i == col ? 1.0 : 0.0;
-        for (int k = 0; k < p; k++) {
-            double t = b[k]; b[k] = b[piv[k]]; b[piv[k]] = t;
-        }
-        for (int i = 0; i < p; i++)
-            for (int k = 0; k < i; k++) b[i] -= LU[i * p + k] * b[k];
-        for (int i = p - 1; i >= 0; i--) {
-            for (int k = i + 1; k < p; k++) b[i] -= LU[i * p + k] * b[k];
-            b[i] /= LU[i * p + i];
-        }
-        for (int i = 0; i < p; i++) X[i * p + col] = b[i];
-    }
-    return 0;
-}
-
 /* The smallest eigenvalue of the symmetric matrix whose lower triangle A holds (numpy's
- * eigvalsh(A)[0]), by cyclic Jacobi rotations. */
+ * eigvalsh(A)[0]), by cyclic Jacobi rotations (O(p^3) a sweep: kernel_refusal() keeps p small). */
 static double smallest_eigenvalue(int p, const double *A)
 {
-    double S[LAW_MAX_P * LAW_MAX_P];
+    double S[p * p];
     for (int i = 0; i < p; i++)
         for (int j = 0; j <= i; j++) S[i * p + j] = S[j * p + i] = A[i * p + j];
     for (int sweep = 0; sweep < 50; sweep++) {
@@ -133,9 +93,8 @@ int law_kernel(const law_ctx *c, const law_signals *s, const double *x, double *
         const double lam = lambda0 * (f > 0.0 ? f : 0.0);
         for (int k = 0; k < p * p; k++) dF_inv[k] -= lam * F_inv[k];
     }
-    double F[LAW_MAX_P * LAW_MAX_P], tt[LAW_MAX_P], Ftt[LAW_MAX_P];
-    if (inverse(p, F_inv, F)) return 1;
-    law_matvec(p, p, F, rho, dx);                      /* theta_hat' = F rho */
+    double tt[LAW_MAX_P], Ftt[LAW_MAX_P];
+    if (lu_solve(p, F_inv, rho, dx)) return 1;         /* theta_hat' = F rho (singular: Python) */
     memcpy(y, tau, n * sizeof(double));
     memcpy(y + n, th, p * sizeof(double));
     for (int j = 0; j < p; j++) tt[j] = th[j] - c->theta[j];

@@ -10,24 +10,12 @@
  *   tau = Y(q, q', q', a) theta_hat + (1/w) [Y_f theta_hat' - D_hat' D_hat^-1 eps]      (79)
  *   V = theta_tilde^T Gamma theta_tilde
  *
+ * The projection is the two-link arm's (MiddletonGoodwin.constraint); other models have none.
  * arg: K_p, K_v (n x n). k: w, kappa, epsilon, delta. x = (theta_hat, Z (n x p), tau_f). */
 #include <math.h>
 
 #include "filtered_regressor.h"
-
-/* x = A^-1 b for a 2 x 2 A by LU with partial pivoting (numpy's solve); -1 when singular. */
-static int solve2(const double *A, const double *b, double *x)
-{
-    int k = fabs(A[2]) > fabs(A[0]);
-    const double a00 = A[2 * k], a01 = A[2 * k + 1], a10 = A[2 - 2 * k], a11 = A[3 - 2 * k];
-    const double b0 = b[k], b1 = b[1 - k];
-    if (!(a00 != 0.0)) return -1;
-    const double l = a10 / a00, u11 = a11 - l * a01;
-    if (!(u11 != 0.0) || !isfinite(u11)) return -1;
-    x[1] = (b1 - l * b0) / u11;
-    x[0] = (b0 - a01 * x[1]) / a00;
-    return 0;
-}
+#include "lu.h"
 
 /* numpy's sum of the squares of the n p entries (pairwise: eight partial sums from 8 terms on). */
 static double sum_squares(int m, const double *A)
@@ -47,6 +35,19 @@ static double sum_squares(int m, const double *A)
     return s;
 }
 
+/* The Christoffel C(q, q'; theta) of eq. 18: SlotineLi2Link.coriolis, or the serial arm's at E theta. */
+static void coriolis(const law_model *m, const double *theta, const double *q, const double *dq, double *C)
+{
+    if (m->kind == LAW_MODEL_TWOLINK) {
+        const double h = theta[2] * sin(q[1]) - theta[3] * cos(q[1]), dq1 = dq[0], dq2 = dq[1];
+        C[0] = -h * dq2; C[1] = -h * (dq1 + dq2); C[2] = h * dq1; C[3] = 0.0;
+        return;
+    }
+    double full[ARM_MAX_DOF * 13];
+    law_matvec(m->nfull, m->p, m->E, theta, full);
+    arm_coriolis(m->arm, full, q, dq, C);
+}
+
 int law_kernel(const law_ctx *c, const law_signals *s, const double *x, double *y, double *dx)
 {
     const int n = c->n, p = c->p;
@@ -56,7 +57,8 @@ int law_kernel(const law_ctx *c, const law_signals *s, const double *x, double *
     double *dZ = dx + p, *dtau_f = dZ + n * p;
     double Yf[LAW_MAX_N * LAW_MAX_P], Y[LAW_MAX_N * LAW_MAX_P], eps[LAW_MAX_N], rho[LAW_MAX_P];
     double dth[LAW_MAX_P], a[LAW_MAX_N], t1[LAW_MAX_N], t2[LAW_MAX_N], tau[LAW_MAX_N], z[LAW_MAX_N];
-    double D[4], dD[4], Yfd[LAW_MAX_N], dDz[LAW_MAX_N];
+    double D[LAW_MAX_N * LAW_MAX_N], dD[LAW_MAX_N * LAW_MAX_N], C[LAW_MAX_N * LAW_MAX_N];
+    double Yfd[LAW_MAX_N], dDz[LAW_MAX_N];
 
     filtered_regressor(c, s, w, Z, tau_f, th, Yf, eps, dZ);
     law_matTvec(n, p, Yf, eps, rho);
@@ -66,29 +68,30 @@ int law_kernel(const law_ctx *c, const law_signals *s, const double *x, double *
         for (int j = 0; j < p; j++) rho[j] /= nrm;
     }
     law_matvec(p, p, G, rho, dth);                     /* theta_hat' now, projected: */
-    const double a1 = th[0], a2 = th[1], a3 = th[2], a4 = th[3];
-    const double sq = sqrt(pow(2 * a2 - a1, 2.0) + 4 * a3 * a3 + 4 * a4 * a4 + 4 * epsilon);
-    const double g = sq - a1;
-    if (g > 0) {
-        const double dg[4] = {-(2 * a2 - a1) / sq - 1, 2 * (2 * a2 - a1) / sq, 4 * a3 / sq, 4 * a4 / sq};
-        const double gr = law_dot(p, dg, dth);
-        if (gr > 0) {
-            double Gdg[4];
-            law_matvec(p, p, G, dg, Gdg);
-            const double cc = g / delta < 1.0 ? g / delta : 1.0, q = gr / law_dot(p, dg, Gdg);
-            for (int j = 0; j < p; j++) dth[j] = dth[j] - cc * Gdg[j] * q;
+    if (c->model->kind == LAW_MODEL_TWOLINK) {
+        const double a1 = th[0], a2 = th[1], a3 = th[2], a4 = th[3];
+        const double sq = sqrt(pow(2 * a2 - a1, 2.0) + 4 * a3 * a3 + 4 * a4 * a4 + 4 * epsilon);
+        const double g = sq - a1;
+        if (g > 0) {
+            const double dg[4] = {-(2 * a2 - a1) / sq - 1, 2 * (2 * a2 - a1) / sq, 4 * a3 / sq, 4 * a4 / sq};
+            const double gr = law_dot(p, dg, dth);
+            if (gr > 0) {
+                double Gdg[4];
+                law_matvec(p, p, G, dg, Gdg);
+                const double cc = g / delta < 1.0 ? g / delta : 1.0, q = gr / law_dot(p, dg, Gdg);
+                for (int j = 0; j < p; j++) dth[j] = dth[j] - cc * Gdg[j] * q;
+            }
         }
     }
     law_matvec(n, n, K_v, s->de, t1);
     law_matvec(n, n, K_p, s->e, t2);
     for (int i = 0; i < n; i++) a[i] = s->ddq_d[i] - t1[i] - t2[i];   /* (38, 40) */
-    const double h = a3 * sin(s->q[1]) - a4 * cos(s->q[1]), dq1 = s->dq[0], dq2 = s->dq[1];
-    const double C[4] = {-h * dq2, -h * (dq1 + dq2), h * dq1, 0.0};     /* C(q, q'; theta_hat) */
+    coriolis(c->model, th, s->q, s->dq, C);            /* C(q, q'; theta_hat) */
     lm_inertia(c->model, dth, s->q, dD);
-    for (int i = 0; i < 2; i++)
-        for (int j = 0; j < 2; j++) dD[2 * i + j] = C[2 * i + j] + C[2 * j + i] + dD[2 * i + j];   /* (80) */
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++) dD[n * i + j] = C[n * i + j] + C[n * j + i] + dD[n * i + j];   /* (80) */
     lm_inertia(c->model, th, s->q, D);
-    if (solve2(D, eps, z)) return 1;                   /* a singular D_hat: the Python law raises */
+    if (lu_solve(n, D, eps, z)) return 1;              /* a singular D_hat: the Python law decides */
     lm_regressor(c->model, s->q, s->dq, s->dq, a, Y);
     law_matvec(n, p, Y, th, tau);
     law_matvec(n, p, Yf, dth, Yfd);

@@ -21,7 +21,7 @@ import pytest
 
 from controllers.composite import Composite
 from family_runs import assert_converges_to_monolithic, assert_flipped_update_diverges, run, sign_flipped
-from twin_checks import assert_twin_equals_python_at, assert_twin_runs_as_python
+from twin_checks import assert_twin_equals_python_at, assert_twin_equals_python_near_start, assert_twin_runs_as_python
 from twolink_reference import (A_TRUE, GAIN_92, D_C, Y, filtered_regressor_rates, forward, slotine_li_signals,
                                solve, trajectory)
 
@@ -154,7 +154,16 @@ def test_forgetting_faster_than_the_step_diverges_alike_compiled_and_in_python()
     assert res.status == "diverged"
 
 
-def test_a_model_without_the_twins_filter_runs_the_python_law():
-    assert Composite("c").kernel_refusal() is None
-    why = Composite("c", Composite.Params(model="puma560")).kernel_refusal()
-    assert why is not None and "puma560" in why
+@pytest.mark.parametrize("estimator", ["least_squares", "gradient"])
+def test_the_compiled_twin_is_the_python_law_on_the_puma(estimator):
+    """A serial arm in base parameters: gravity in Y_D, Y_Ddot by the central difference, 52
+    parameters with the motors; bounded-gain forgetting there runs the Python law."""
+    b = Composite("controller", Composite.Params(model="puma560_motors", estimator=estimator))
+    assert b.kernel_refusal() is None
+    assert_twin_equals_python_near_start(b, seed=2)
+    why = Composite("c", Composite.Params(model="puma560", estimator="forgetting")).kernel_refusal()
+    assert why is not None and "forgetting with 36 parameters" in why
+
+
+def test_the_compiled_twin_runs_the_puma_with_its_motors_as_the_python_law():
+    assert assert_twin_runs_as_python("composite", 0.3, puma=True).status == "completed"

@@ -26,7 +26,7 @@ import pytest
 from controllers.middleton_goodwin import MiddletonGoodwin
 from cosim.registry import register
 from family_runs import assert_converges_to_monolithic, assert_flipped_update_diverges, run, sign_flipped
-from twin_checks import assert_twin_equals_python_at, assert_twin_runs_as_python
+from twin_checks import assert_twin_equals_python_at, assert_twin_equals_python_near_start, assert_twin_runs_as_python
 from twolink_reference import A_TRUE, GAIN_92, THETA0, D_C, Y, filtered_regressor_rates, forward, solve, trajectory
 
 KP, KV, W, EPS_SET, DELTA = 100.0, 20.0, 20.0, 0.1, 0.01
@@ -190,7 +190,14 @@ def test_a_divergent_gain_diverges_alike_compiled_and_in_python():
     assert res.status == "diverged" and "controller.tau exceeds" in res.message
 
 
-def test_a_model_without_the_twins_filter_runs_the_python_law():
-    assert MiddletonGoodwin("c").kernel_refusal() is None
-    why = MiddletonGoodwin("c", MiddletonGoodwin.Params(model="puma560")).kernel_refusal()
-    assert why is not None and "puma560" in why
+@pytest.mark.parametrize("model", ["puma560", "puma560_motors"])
+def test_the_compiled_twin_is_the_python_law_on_the_puma(model):
+    """A serial arm in base parameters: gravity in Y_D, Y_Ddot by the central difference, the
+    Christoffel C of the arm's kernels, D_hat^-1 eps for n = 6, no projection."""
+    b = MiddletonGoodwin("controller", MiddletonGoodwin.Params(model=model, kappa=1e-4))
+    assert b.kernel_refusal() is None
+    assert_twin_equals_python_near_start(b, seed=4)
+
+
+def test_the_compiled_twin_runs_the_puma_with_its_motors_as_the_python_law():
+    assert assert_twin_runs_as_python("middleton_goodwin", 0.3, puma=True).status == "completed"

@@ -4,10 +4,22 @@ and along a closed-loop run, where both must end alike (status, message) and agr
 
 from __future__ import annotations
 
+import cosim
 import numpy as np
 
 from controllers import _kernel
+from cosim.benchmark import SCENARIOS, _read, law_case
 from family_runs import run
+
+PUMA = SCENARIOS / "puma560_motors.toml"
+
+
+def puma_run(law: str, t_end: float, compiled: bool = True):
+    """The law with its defaults on the Puma 560 with its motors, as ``cosim benchmark --robot
+    puma560`` runs it (condition "motors")."""
+    ov = law_case(law, _read(PUMA), "puma560")
+    ov["controller.params"] = dict(ov["controller.params"], compiled=compiled)
+    return cosim.run(PUMA, t_end=t_end, log=False, overrides=ov)
 
 
 def assert_twin_equals_python_at(block, t: float, x: np.ndarray, u: tuple) -> None:
@@ -22,17 +34,28 @@ def assert_twin_equals_python_at(block, t: float, x: np.ndarray, u: tuple) -> No
     np.testing.assert_allclose(dx, dx_want, rtol=1e-12, atol=1e-12 * (1 + np.abs(dx_want).max()))
 
 
-def assert_twin_runs_as_python(law: str, t_end: float, **overrides):
-    """The law's scenario (``family_runs.run``) with its twin and with the Python law: the same
-    end and the same signals to 1e-9 of their range. Returns the compiled run."""
+def assert_twin_equals_python_near_start(block, seed: int, instants: int = 4, spread: float = 0.1) -> None:
+    """At random inputs in [-1, 1], with the states the first measurements give (the filters',
+    F^-1, theta_hat(0)) perturbed by up to ``spread``."""
+    rng = np.random.default_rng(seed)
+    for _ in range(instants):
+        u = tuple(rng.uniform(-1, 1, p.size) for p in block.inputs)
+        x = block._initial_x(block.signals(0.0, u))
+        assert_twin_equals_python_at(block, 0.3, x + rng.uniform(-spread, spread, x.size), u)
+
+
+def assert_twin_runs_as_python(law: str, t_end: float, *, puma: bool = False, **overrides):
+    """The law's scenario (``family_runs.run``; ``puma``: :func:`puma_run`) with its twin and with
+    the Python law: the same end and the same signals to 1e-9 of their range. Returns the compiled
+    run."""
     seen, real = [], _kernel.bind
     _kernel.bind = lambda block, spec: seen.append(real(block, spec)) or seen[-1]
     try:
-        fast = run(law, t_end, **overrides)
+        fast = puma_run(law, t_end) if puma else run(law, t_end, **overrides)
     finally:
         _kernel.bind = real
     assert seen == [None], f"the twin did not run: {seen}"
-    slow = run(law, t_end, controller_compiled=False, **overrides)
+    slow = puma_run(law, t_end, compiled=False) if puma else run(law, t_end, controller_compiled=False, **overrides)
     assert fast.status == slow.status and fast.message == slow.message, (fast.message, slow.message)
     for port in [k for k in slow.signals if k.startswith(("controller.", "robot."))]:
         w, g = slow[port], fast[port]
