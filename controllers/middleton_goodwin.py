@@ -57,7 +57,6 @@ import numpy as np
 
 from cosim.params import Gain
 from cosim.registry import register
-
 from cosim.robots.twolink import SlotineLi2Link
 
 from ._kernel import Kernel
