@@ -106,7 +106,8 @@ def resolve_gain(name: str, value: np.ndarray, n: int, what: str, *, psd: bool =
 
 # the methods that define what a law computes: a subclass that overrides one needs its own twin
 _LAW_METHODS = ("law", "torque", "output", "derivative", "update", "setup", "initial_state",
-                "initial_states", "constraint", "adaptation_gain", "rate_of", "signals", "outer")
+                "initial_states", "constraint", "adaptation_gain", "rate_of", "signals", "outer",
+                "theta_hat_initial", "Y_D", "Y_Ddot", "filter_input")
 
 
 class TrackingController(PythonBlock):

@@ -116,6 +116,13 @@ void law_lti_sy(const law_lti *G, const double *x, const double *e, const double
 void law_adaptive_end(const law_ctx *c, const double *tau, const double *theta_hat, double V_err,
                       const double *rho, double *y, double *dx);
 
+/* Slotine-Li's v = q_d' - Lambda e, a = q_d'' - Lambda e', r = q' - v (eqs. 91, 92, 100). */
+void law_slotine_li_var(const law_ctx *c, const law_signals *s, const double *Lambda, double *v,
+                        double *a, double *r);
+/* Y = Y(q, q', v, a) (n x p) and tau = Y theta_hat - K_D r (eqs. 94, 96). */
+void law_slotine_li_tau(const law_ctx *c, const law_signals *s, const double *K_D, const double *v,
+                        const double *a, const double *r, const double *theta_hat, double *Y, double *tau);
+
 /* The end of a law of Slotine-Li's form (eqs. 94, 96, 97, 86) from its v, a and r = q' - v:
  * tau = Y(q, q', v, a) theta_hat - K_D r, theta_hat' = -Gamma^-1 Y^T r, V = 1/2 r^T D r + V_theta,
  * as law_adaptive_end packs them. */

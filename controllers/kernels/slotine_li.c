@@ -9,17 +9,8 @@
 
 int law_kernel(const law_ctx *c, const law_signals *s, const double *x, double *y, double *dx)
 {
-    const int n = c->n;
-    const double *Lambda = c->arg[0], *K_D = c->arg[1];
     double v[LAW_MAX_N], a[LAW_MAX_N], r[LAW_MAX_N];
-
-    law_matvec(n, n, Lambda, s->e, v);
-    law_matvec(n, n, Lambda, s->de, a);
-    for (int i = 0; i < n; i++) {
-        v[i] = s->dq_d[i] - v[i];                      /* (92) */
-        a[i] = s->ddq_d[i] - a[i];
-        r[i] = s->dq[i] - v[i];                        /* (91) */
-    }
-    law_slotine_li_end(c, s, K_D, v, a, r, x, y, dx);  /* (94, 96, 97, 86) */
+    law_slotine_li_var(c, s, c->arg[0], v, a, r);              /* (91, 92) */
+    law_slotine_li_end(c, s, c->arg[1], v, a, r, x, y, dx);    /* (94, 96, 97, 86) */
     return 0;
 }

@@ -18,7 +18,7 @@ import cosim
 from controllers import _kernel
 from controllers.base import TrackingController
 from cosim import registry
-from kernel_checks import assert_twin_equals_python
+from twin_checks import assert_twin_equals_python
 
 ROOT = Path(__file__).resolve().parents[2]
 TWINS = sorted(name for name in registry.names() if isinstance(registry.get(name), type)
