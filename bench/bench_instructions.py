@@ -80,7 +80,9 @@ def per_ms(scn: Path, t1: float, t2: float, log: bool, tmp: Path, cli: bool = Fa
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scenarios", nargs="*", help="scenario files (default: those of the speed targets)")
-    ap.add_argument("--log", action="store_true", help="log to Rerun in the run's process")
+    ap.add_argument("--log", action="store_true",
+                    help="cosim.run with its log (written by the session's writer process, which is "
+                         "not counted; COSIM_LOG_IN_PROCESS=1 counts an in-process log)")
     ap.add_argument("--cli", action="store_true",
                     help="run `cosim run` with its log (in its writer process, not counted)")
     ap.add_argument("--t1", type=float, default=0.2, help="first end time, s")

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -209,13 +208,17 @@ def run(path: str | Path, t_end: float | None = None, step: float | None = None,
         check_spawn()
     guard.scratch_dir()  # made now, so that the folders of killed runs are removed at this start
     from .log import process
-    # `cosim run` starts the log's writer process first thing (process.prestart): it imports
-    # rerun while this process builds and simulates the run, so that the command's start-up is
-    # not that import. Without one (cosim.run from Python: a loop of runs, a notebook, a sweep),
-    # this process logs itself and imports rerun once: a writer per run would import it each time
-    # (0.7 s of the other core, and the run's wall time when the simulation is shorter).
+    # The log is written by a writer process (cosim.log.process), which imports rerun and encodes
+    # the chunks on the other core: `cosim run` starts one first thing (process.prestart), so that
+    # the import overlaps the build and the simulation; cosim.run from Python (a loop of runs, a
+    # notebook, a sweep's worker) keeps one for the session, so that rerun is imported once.
+    # COSIM_LOG_IN_PROCESS=1 logs in this process instead.
     logged = do_log or spawn or connect
-    writer = process.LogProcess.take_started() if logged and "rerun" not in sys.modules else None
+    writer = None
+    if logged:
+        writer = process.LogProcess.take_started()
+        if writer is None and os.environ.get("COSIM_LOG_IN_PROCESS", "") in ("", "0"):
+            writer = process.LogProcess.session()
     process.discard_pending()
     try:
         with guard.signals():

@@ -195,3 +195,86 @@ def test_a_run_streams_to_a_viewer_through_its_writer(tmp_path: Path) -> None:
     f = next(tmp_path.glob("*.rrd"))
     assert read_scalars(f, "/robot/q/1")[0].size == 201
     verify(f)
+
+
+# -- the session's writer (cosim.run from Python) --------------------------------------------------
+
+SESSION = r"""
+import json, os, sys
+import cosim
+from cosim.log import process
+scn, out = sys.argv[1], sys.argv[2]
+pids = []
+for i in range(2):
+    r = cosim.run(scn, t_end=0.3, out_dir=out)
+    pids.append(process._session._proc.pid if process._session is not None else None)
+os.kill(pids[-1], 9)   # the writer died between runs: the next run has a new one
+os.waitpid(pids[-1], 0)
+r = cosim.run(scn, t_end=0.3, out_dir=out)
+pids.append(process._session._proc.pid)
+child = os.fork()
+if child == 0:   # a forked process (a sweep's worker) does not write through its parent's writer
+    cosim.run(scn, t_end=0.3, out_dir=out)
+    os._exit(0 if process._session._proc.pid != pids[-1] else 3)
+_, code = os.waitpid(child, 0)
+print(json.dumps({"pids": pids, "fork": code, "rerun": "rerun" in sys.modules,
+                  "files": len(os.listdir(out))}))
+"""
+
+
+def test_the_python_api_writes_its_logs_through_one_writer_per_session(tmp_path: Path) -> None:
+    import json
+
+    env = {k: v for k, v in os.environ.items() if k != "COSIM_LOG_IN_PROCESS"}
+    p = subprocess.run([sys.executable, "-c", SESSION, str(ROOT / "scenarios" / "slotine_li_2link.toml"),
+                        str(tmp_path)], capture_output=True, text=True, timeout=240, env=env)
+    assert p.returncode == 0, p.stderr
+    got = json.loads(p.stdout.strip().splitlines()[-1])
+    assert got["pids"][0] == got["pids"][1] != got["pids"][2]      # reused; replaced once it died
+    assert got["fork"] == 0 and not got["rerun"] and got["files"] == 4
+    for f in tmp_path.glob("*.rrd"):
+        verify(f)
+
+
+def test_COSIM_LOG_IN_PROCESS_logs_in_the_run_s_process(tmp_path: Path) -> None:
+    code = ("import sys, cosim; cosim.run(sys.argv[1], t_end=0.2, out_dir=sys.argv[2]); "
+            "from cosim.log import process; print(process._session is None, 'rerun' in sys.modules)")
+    p = subprocess.run([sys.executable, "-c", code, str(ROOT / "scenarios" / "slotine_li_2link.toml"),
+                        str(tmp_path)], capture_output=True, text=True, timeout=120,
+                       env=dict(os.environ, COSIM_LOG_IN_PROCESS="1"))
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["True", "True"]
+    verify(next(tmp_path.glob("*.rrd")))
+
+
+def test_a_session_writer_that_failed_is_replaced() -> None:
+    """/dev/full: the log's error reaches the run; the session then starts another writer."""
+    w = LogProcess.session()
+    assert LogProcess.session() is w    # idle: the same one
+    log = w.open(SIGNALS, layout=LAYOUT, path="/dev/full")
+    assert LogProcess.session() is not w   # busy (a run in another thread): another
+    t, data = expected(100)
+    deadline = time.monotonic() + 30
+    with pytest.raises(CosimError, match="No space left on device"):
+        while time.monotonic() < deadline:
+            log.write(t, data)
+            time.sleep(0.05)
+    log.close()
+    assert log.error is not None and LogProcess.session() is not w
+
+
+def test_a_session_writer_writes_one_log_after_another(tmp_path: Path) -> None:
+    t, data = expected(230)
+    w = LogProcess.session()
+    for i in range(3):
+        log = w.open(SIGNALS, layout=LAYOUT, path=tmp_path / f"{i}.rrd", chunk_rows=100, t_span=2.3)
+        assert log is w
+        for a in range(0, 230, 100):
+            log.write(t[a:a + 100], data[a:a + 100])
+        log.close()
+        assert log.error is None and w._proc.poll() is None   # alive, for the next log
+        verify(tmp_path / f"{i}.rrd")
+        assert LogProcess.session() is w
+    assert content(tmp_path / "0.rrd") == content(tmp_path / "2.rrd")
+    process._end_session()    # as at exit: the writer ends with its input
+    assert w._proc.wait(timeout=10) == 0

@@ -9,6 +9,12 @@ pipe. The run's process keeps what needs the run's objects: the plan of the sign
 there, so that a bad layout is refused before anything runs), the arm's kinematics (the poses of
 the decimated frames are computed there, :class:`~cosim.log.arm.ArmPoses`, and sent as arrays).
 
+``cosim.run`` from Python keeps one writer for the session (:meth:`LogProcess.session`): after a
+log's close the writer answers ``closed`` and waits for the next ``o``, so a loop of runs imports
+rerun once, and each logged run costs its process what ``cosim run`` costs it (a new writer if
+the last one failed, died, is busy in another thread, or belongs to the process this one was
+forked from).
+
 Parent::
 
     w = LogProcess.start()                       # first thing: the child imports rerun meanwhile
@@ -20,8 +26,8 @@ Messages (stdin of the child): a 9-byte header, the kind (one byte) and the payl
 (``<Q``), then the payload: ``w`` a chunk, ``<QQ`` (rows N, width W) then the N times and the
 N x W values as raw float64; ``o`` (open: :class:`~cosim.log.stream.RunLog`'s arguments), ``a``
 (arm poses), ``e`` (an event) and ``c`` (close, with its status) pickled (protocol 5). The child
-answers on its stdout, one line each: ``ready`` once the log is open, ``user: MESSAGE`` or
-``error: MESSAGE`` when it fails (it then closes the file and exits).
+answers on its stdout, one line each: ``ready`` once the log is open, ``closed`` once its file is
+complete, ``user: MESSAGE`` or ``error: MESSAGE`` when it fails (it then closes the file and exits).
 
 Failures
     The parent dies (kill -9, a crash in an FMU): the pipe ends, and the child writes what it
@@ -63,6 +69,7 @@ _HEAD = struct.Struct("<cQ")
 _CHUNK = struct.Struct("<QQ")
 
 _pending: LogProcess | None = None
+_session: LogProcess | None = None   # the Python API's writer, kept for the session's next runs
 
 
 def prestart() -> None:
@@ -81,13 +88,24 @@ def discard_pending() -> None:
         w.close()
 
 
+@atexit.register
+def _end_session() -> None:
+    """The session's writer ends with its input (at exit; it has no log open then)."""
+    global _session
+    w, _session = _session, None
+    if w is not None and w._pid == os.getpid():
+        w._end_input()
+
+
 class LogProcess:
     """The parent's side of one writer process: start it, :meth:`open` the log, then use it as
     a sink (:meth:`write`, :meth:`event`, :meth:`close`, :attr:`t_last`), as a
     :class:`~cosim.log.stream.RunLog`."""
 
-    def __init__(self, proc: subprocess.Popen) -> None:
+    def __init__(self, proc: subprocess.Popen, *, persistent: bool = False) -> None:
         self._proc = proc
+        self._persistent = persistent   # one log after another (the session's writer)
+        self._pid = os.getpid()
         self._fd = proc.stdin.fileno()
         self._closed = False
         self._opened = False
@@ -100,7 +118,20 @@ class LogProcess:
         self._answer = b""
 
     @classmethod
-    def start(cls) -> LogProcess:
+    def session(cls) -> LogProcess:
+        """The writer for a run of the Python API: the session's, started on first use and kept
+        for the next runs, so that rerun is imported once per session, in the writer, and a
+        logged run costs this process what ``cosim run`` costs it. A new one if the last failed,
+        is busy (a run in another thread) or belongs to the process this one was forked from."""
+        global _session
+        w = _session
+        if (w is None or w._pid != os.getpid() or w._opened or w.error is not None
+                or w._proc.poll() is not None):
+            w = _session = cls.start(persistent=True)
+        return w
+
+    @classmethod
+    def start(cls, *, persistent: bool = False) -> LogProcess:
         root = str(Path(__file__).resolve().parents[2])   # this checkout's cosim, in the child too
         env = dict(os.environ)
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
@@ -112,7 +143,7 @@ class LogProcess:
             except OSError:
                 pass
         os.set_blocking(proc.stdin.fileno(), False)
-        return cls(proc)
+        return cls(proc, persistent=persistent)
 
     @classmethod
     def take_started(cls) -> LogProcess | None:
@@ -160,22 +191,30 @@ class LogProcess:
 
     def _ready(self) -> None:
         """Wait for the child's ``ready`` (it imports rerun, then reaches the viewer)."""
-        deadline = time.monotonic() + STALL_S
-        while not any(ln == b"ready" or ln.startswith((b"user: ", b"error: "))
-                      for ln in self._answer.split(b"\n")[:-1]):
+        if self._await(b"ready", STALL_S, "open the log") is not True:
+            raise self.error or self._failure()
+
+    def _await(self, word: bytes, timeout: float, what: str) -> bool | None:
+        """Read the child's answers until the line ``word`` (True), a failure line or the end of
+        its output (False), or ``timeout`` seconds (the child killed, :attr:`error` set: None)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            lines = self._answer.split(b"\n")[:-1]
+            if word in lines:
+                return True
+            if any(ln.startswith((b"user: ", b"error: ")) for ln in lines):
+                return False
             left = deadline - time.monotonic()
             if left <= 0:
                 self._kill()
-                raise self._failure("the log writer did not open the log within "
-                                    f"{STALL_S:.0f} s")
+                self.error = self._failure(f"the log writer did not {what} within {timeout:.0f} s")
+                return None
             r, _, _ = select.select([self._proc.stdout], [], [], min(left, 1.0))
             if r:
                 data = os.read(self._proc.stdout.fileno(), 65536)
                 if not data:
-                    break
+                    return False
                 self._answer += data
-        if b"ready" not in self._answer.split(b"\n"):
-            raise self._failure()
 
     # -- the sink ------------------------------------------------------------------------------------
     def write(self, t, data) -> None:
@@ -216,6 +255,8 @@ class LogProcess:
         path): a failure of the child is kept in :attr:`error`. Idempotent."""
         if self._closed:
             return
+        if self._persistent and not self._opened:   # no log of this run: kept for the next
+            return
         self._closed = True
         if not self._opened:      # never opened: the child ends at the end of its input
             self._end_input()
@@ -226,6 +267,11 @@ class LogProcess:
             self._send(b"c", pickle.dumps(status, protocol=5))
         except Exception:  # noqa: BLE001 - the child failed: kept in self.error for the caller
             pass
+        if self._persistent and self.error is None:
+            self._wait_closed()
+            if _session is not self:   # replaced while it was busy: nobody will use it again
+                self._end_input()
+            return
         self._end_input()
         try:
             self._proc.wait(timeout=CLOSE_S)
@@ -236,6 +282,18 @@ class LogProcess:
             return
         if self.error is None and self._proc.returncode != 0:
             self.error = self._failure()
+
+    def _wait_closed(self) -> None:
+        """The session's writer: wait for its ``closed`` (the file is complete), then make it
+        ready for the next log; a failure is kept in :attr:`error` and ends it."""
+        done = self._await(b"closed", CLOSE_S, "close the file")
+        if done:
+            self._answer = b""
+            self._closed = self._opened = False
+            self.path, self._poses, self.enabled, self.t_last = None, None, False, float("nan")
+        elif done is False:
+            self._end_input()
+            self.error = self.error or self._failure()
 
     # -- internals -----------------------------------------------------------------------------------
     def _send(self, kind: bytes, *parts: Any) -> None:
@@ -393,7 +451,8 @@ def _child() -> None:
                 answer("ready")
             elif kind == b"c":
                 log.close(pickle.loads(payload))
-                break
+                log = None
+                answer("closed")   # the file is complete; a session's writer waits for the next log
             else:  # the run's process ended without closing the log
                 if log is not None:
                     t = log.t_last
