@@ -5,8 +5,9 @@
     python bench/bench_laws.py --repeat 5 --law slotine_li
 
 For each shipped law scenario (a `controller` block that is a registered law), the run's CPU
-time (process time, best of --repeat; the machine is shared, CPU time is steadier than wall), the
-real-time factor, and the per-step cost of the controller alone (its io + advance on the run's
+time (process time, best of --repeat; the machine is shared, CPU time is steadier than wall; the
+log's writer process, which encodes the .rrd on the other core, is not in it), the real-time
+factor, the same by wall time ("wall x", end to end: the log's close included), and the per-step cost of the controller alone (its io + advance on the run's
 recorded inputs, the least of TRIALS passes), as the run has it (the law's compiled twin,
 controllers/kernels/, where it has one) and with its Python law (``compiled = false``); then the floor, a
 Slotine-Li step written by hand on the same inputs without the framework (numpy, and Python
@@ -188,34 +189,35 @@ def main() -> None:
     a = ap.parse_args()
     import cosim
 
-    print(f"{'law':<20} {'cpu s':>7} {'x real time':>12} {'at 1 kHz':>9} {'us/step':>8} {'controller us/step':>19} "
+    print(f"{'law':<20} {'cpu s':>7} {'x real time':>12} {'at 1 kHz':>9} {'wall x':>7} {'us/step':>8} {'controller us/step':>19} "
           f"{'python law us/step':>19}  status")
     with tempfile.TemporaryDirectory() as out:
         scns = [(n, p) for n, p in law_scenarios() if not a.law or n in a.law]
         floor = None
         cosim.run(scns[0][1], t_end=0.01, log=not a.no_log, out_dir=out)   # imports and builds, untimed
         for name, scn in scns:
-            best, res = float("inf"), None
+            best, best_wall, res = float("inf"), float("inf"), None
             for _ in range(a.repeat):
-                t0 = time.process_time()
+                t0, w0 = time.process_time(), time.perf_counter()
                 r = cosim.run(scn, t_end=a.t_end, log=not a.no_log, out_dir=out)
-                wall = time.process_time() - t0
-                if wall < best:
-                    best, res = wall, r
+                cpu = time.process_time() - t0
+                best_wall = min(best_wall, time.perf_counter() - w0)
+                if cpu < best:
+                    best, res = cpu, r
             steps = res.metrics["steps"]
             cost = controller_cost(res, scn, 5000)
             py = controller_cost(res, scn, 5000, compiled=False)
             us = best / max(steps, 1) * 1e6
             print(f"{name:<20} {best:7.3f} {res.metrics['sim_time'] / best:12.1f} {1e3 / us:9.1f} "
-                  f"{us:8.1f} {cost:19.1f} {py:19.1f}  {res.status}")
+                  f"{res.metrics['sim_time'] / best_wall:7.1f} {us:8.1f} {cost:19.1f} {py:19.1f}  {res.status}")
             if name == "slotine_li":
                 floor = (res, scn, cost)
         if floor is not None:
             res, scn, cost = floor
             numpy_us, floats_us, err = floor_cost(res, scn, 5000)
-            print(f"{'floor: numpy':<20} {'':7} {'':12} {'':9} {'':8} {numpy_us:19.1f} {'':19}  Slotine-Li by hand, "
+            print(f"{'floor: numpy':<20} {'':7} {'':12} {'':9} {'':7} {'':8} {numpy_us:19.1f} {'':19}  Slotine-Li by hand, "
                   f"no framework: the block costs {cost / numpy_us:.2f}x")
-            print(f"{'floor: floats':<20} {'':7} {'':12} {'':9} {'':8} {floats_us:19.1f} {'':19}  the same on Python "
+            print(f"{'floor: floats':<20} {'':7} {'':12} {'':9} {'':7} {'':8} {floats_us:19.1f} {'':19}  the same on Python "
                   f"floats: {cost / floats_us:.2f}x (tau within {err:.1e} N.m of the block's)")
 
 
