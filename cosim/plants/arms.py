@@ -1,4 +1,4 @@
-"""Rigid arms as Python blocks: D(q) q'' + C(q, q') q' + g(q) = tau + tau_ext - friction (eq. 17).
+"""Rigid arms as Python blocks: D(q) q'' + C(q, q') q' + g(q) = tau + tau_ext - tau_f (eq. 17).
 
 The same model exists as an FMU (``fmus/slotine_li_2link``); a scenario swaps one for the other by
 editing only the ``robot`` entry. The block's step is the FMU's own C code
@@ -31,19 +31,22 @@ class SlotineLiArm(PythonBlock):
 
     Ports, as the FMU: inputs ``tau`` and ``tau_ext`` (2, N.m; ``tau_ext`` is an external joint
     disturbance that enters exactly like ``tau``, default 0 when unconnected); outputs ``q``
-    (rad), ``dq`` (rad/s) and ``ddq`` (rad/s2).
+    (rad), ``dq`` (rad/s), ``ddq`` (rad/s2) and ``tau_f`` (N.m), the friction torque that the
+    equation of motion subtracts at the current state (0 without friction).
     Friction: the fields of :class:`~cosim.plants.friction.FrictionParams` (none by default), as
     the FMU's parameters; with ``friction = "lugre"`` the state carries z after q and dq.
     ``ddq`` is the acceleration at the current time with the inputs held over the last step
     (a one-step-old measurement, as from a sensor), so no output depends on the inputs at the same
-    instant: the block has no direct feedthrough, like the FMU.
+    instant: the block has no direct feedthrough, like the FMU; ``tau_f`` is the friction in that
+    ``ddq``.
     """
 
     inputs = (Port("tau", 2, "N.m", "joint torques"),
               Port("tau_ext", 2, "N.m", "external joint disturbance torques"))
     optional_inputs = frozenset({"tau_ext"})
-    outputs = (Port("q", 2, "rad"), Port("dq", 2, "rad/s"), Port("ddq", 2, "rad/s2"))
-    feedthrough = state_outputs("q", "dq", "ddq")
+    outputs = (Port("q", 2, "rad"), Port("dq", 2, "rad/s"), Port("ddq", 2, "rad/s2"),
+               Port("tau_f", 2, "N.m", "joint friction torques at the current state"))
+    feedthrough = state_outputs("q", "dq", "ddq", "tau_f")
     state_ports = ("q", "dq")   # x = (q, dq): the state, read off the FMU's outputs by cosim.linearize
 
     @params_dataclass
@@ -78,10 +81,12 @@ class SlotineLiArm(PythonBlock):
         cost about 100 us, the C step a few."""
         lib = native.twolink_library()
         self._theta = np.array(self.model.theta, dtype=float)
-        self._bx, self._bu, self._bddq = np.zeros(4), np.zeros(2), np.zeros(2)
+        self._bx, self._bu = np.zeros(4), np.zeros(2)
+        self._bddq, self._btau_f = np.zeros(2), np.zeros(2)    # the outputs ddq and tau_f
         ptr = lambda a: ctypes.c_void_p(a.ctypes.data)  # noqa: E731
         self._rk4 = lib.twolink_rk4
         pt, px, pu, pddq = ptr(self._theta), ptr(self._bx), ptr(self._bu), ptr(self._bddq)
+        pf = ptr(self._btau_f)
         self._rk4_head = (pt, pu, ctypes.c_int(self.substeps))
         fr = self.joint_friction
         self._lugre = fr.lugre
@@ -89,11 +94,11 @@ class SlotineLiArm(PythonBlock):
         fp = ctypes.byref(fr._p) if fr.active else None
         pz = ptr(self._bz) if fr.lugre else None
         self._acc = lib.twolink_friction_acceleration
-        self._acc_args = (pt, fp, px, ctypes.c_void_p(px.value + 16), pz, pu, pddq)
-        self._rk4_tail = (px, None, fp, pz)          # update(): no ddq
-        self._step_tail = (px, pddq, fp, pz)         # advance(): ddq at the new state too
+        self._acc_args = (pt, fp, px, ctypes.c_void_p(px.value + 16), pz, pu, pddq, pf)
+        self._rk4_tail = (px, None, None, fp, pz)    # update(): no ddq
+        self._step_tail = (px, pddq, pf, fp, pz)     # advance(): ddq and tau_f at the new state too
         self._h = ctypes.c_double(0.0)
-        self._x_c = None    # the state advance() left in _bx (and _bz), with its ddq in _bddq
+        self._x_c = None    # the state advance() left in _bx (and _bz), its ddq and tau_f beside
 
     def initial_state(self):
         z0 = np.zeros(2 if self._lugre else 0)
@@ -131,8 +136,8 @@ class SlotineLiArm(PythonBlock):
                                      f"from t = {t:g} (tau = {self._bu})")
 
     def acceleration(self, q, dq, tau, z=None) -> np.ndarray:
-        """q'' = D(q)^-1 (tau - C(q, q') q' - friction), by the C kernel (tau: the total, tau +
-        tau_ext; z: the LuGre state)."""
+        """q'' = D(q)^-1 (tau - C(q, q') q' - tau_f), by the C kernel (tau: the total, tau +
+        tau_ext; z: the LuGre state); the friction torque tau_f is left in ``_btau_f``."""
         self._bx[:2] = q
         self._bx[2:] = dq
         if self._lugre:
@@ -143,7 +148,8 @@ class SlotineLiArm(PythonBlock):
         return self._bddq.copy()
 
     def output(self, t, x, u):
-        return (x[:2], x[2:4], self.acceleration(x[:2], x[2:4], u[0] + u[1], x[4:]))
+        ddq = self.acceleration(x[:2], x[2:4], u[0] + u[1], x[4:])
+        return (x[:2], x[2:4], ddq, self._btau_f.copy())
 
     # The master's calls, specialised: advance() steps the state and computes the next ddq in one
     # C call, and refresh() publishes them, instead of update() then output() (two calls, four
@@ -160,7 +166,7 @@ class SlotineLiArm(PythonBlock):
     def refresh(self, t):
         x = self.x
         if x is self._x_c:
-            self._vals[self._out_slice] = (x[:2], x[2:4], self._bddq.copy())
+            self._vals[self._out_slice] = (x[:2], x[2:4], self._bddq.copy(), self._btau_f.copy())
         else:
             super().refresh(t)
 

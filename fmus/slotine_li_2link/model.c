@@ -1,5 +1,5 @@
-/* Slotine & Li two-link arm in the horizontal plane: D(q) ddq + C(q, dq) dq = tau + tau_ext - friction
- * (see README.md; the friction of fmus/common/friction.h, none by default).
+/* Slotine & Li two-link arm in the horizontal plane: D(q) ddq + C(q, dq) dq = tau + tau_ext - tau_f
+ * (see README.md; tau_f the friction of fmus/common/friction.h, none by default, an output too).
  * The state is the outputs q and dq themselves; RK4 with n_substeps substeps per communication
  * step, the inputs tau and tau_ext held over the step. The dynamics and the step are in twolink.c, which the
  * Python block of the same arm runs too. */
@@ -61,7 +61,7 @@ CosimStatus model_step(Model *m, double t, double h) {
     params(v, a);
     torque(v, u);
     friction(v, fp);
-    if (twolink_rk4(a, u, (int)v->n_substeps, h, x, NULL, fp, v->z) != 0)
+    if (twolink_rk4(a, u, (int)v->n_substeps, h, x, NULL, NULL, fp, v->z) != 0)
         return cosim_log(m, COSIM_ERROR, "the state is not finite after the step from t = %g "
                          "(tau = [%g, %g], tau_ext = [%g, %g])", t, v->tau[0], v->tau[1],
                          v->tau_ext[0], v->tau_ext[1]);
@@ -76,5 +76,5 @@ void model_outputs(Model *m) {
     params(v, a);
     torque(v, u);
     friction(v, fp);
-    twolink_friction_acceleration(a, fp, v->q, v->dq, v->z, u, v->ddq);
+    twolink_friction_acceleration(a, fp, v->q, v->dq, v->z, u, v->ddq, v->tau_f);
 }

@@ -31,7 +31,7 @@ static void derivative(const double a[4], const double tau[2], const friction_pa
 }
 
 int twolink_rk4(const double a[4], const double tau[2], int n_substeps, double h, double x_io[4],
-                double ddq[2], const friction_params fp[2], double z_io[2]) {
+                double ddq[2], double tau_f[2], const friction_params fp[2], double z_io[2]) {
     double x[4] = {x_io[0], x_io[1], x_io[2], x_io[3]};
     double z[2] = {z_io ? z_io[0] : 0.0, z_io ? z_io[1] : 0.0}, held[2] = {0.0, 0.0};
     const double dt = h / n_substeps;
@@ -52,17 +52,21 @@ int twolink_rk4(const double a[4], const double tau[2], int n_substeps, double h
         if (!isfinite(x[i])) return -1;
     for (int i = 0; i < 4; i++) x_io[i] = x[i];
     if (z_io) z_io[0] = z[0], z_io[1] = z[1];
-    if (ddq) twolink_friction_acceleration(a, fp, &x[0], &x[2], z, tau, ddq);
+    if (ddq) twolink_friction_acceleration(a, fp, &x[0], &x[2], z, tau, ddq, tau_f);
     return 0;
 }
 
 void twolink_friction_acceleration(const double a[4], const friction_params fp[2],
                                    const double q[2], const double dq[2], const double z[2],
-                                   const double tau[2], double ddq[2]) {
-    double u[2] = {tau[0], tau[1]}, held[2], zz[2] = {z ? z[0] : 0.0, z ? z[1] : 0.0};
+                                   const double tau[2], double ddq[2], double tau_f[2]) {
+    double u[2] = {tau[0], tau[1]}, f[2] = {0.0, 0.0}, zz[2] = {z ? z[0] : 0.0, z ? z[1] : 0.0};
     if (fp && !friction_none(2, fp)) {
-        friction_hold(2, fp, dq, zz, 0.0, held);
-        friction_net(2, fp, dq, held, tau, u);
+        /* the torque at this instant (h = 0 leaves z as it is): friction_net's numbers, kept */
+        for (int i = 0; i < 2; i++) {
+            f[i] = friction_torque(&fp[i], dq[i], &zz[i], 0.0);
+            u[i] = tau[i] - f[i];
+        }
     }
     twolink_acceleration(a, q, dq, u, ddq);
+    if (tau_f) tau_f[0] = f[0], tau_f[1] = f[1];
 }

@@ -301,7 +301,7 @@ def test_fmu_alone_matches_the_python_block_alone(arm_fmus, fmi_version):
     rows = []
     for k in range(y.shape[0]):
         u = (np.asarray(tau_signal(k * H), float), np.zeros(2))
-        q, dq, _ = blk.output(k * H, x, u)
+        q, dq = blk.output(k * H, x, u)[:2]
         rows.append(np.concatenate([q, dq]))
         x = blk.update(k * H, x, u, H)
     np.testing.assert_allclose(y[:, 1:5], np.array(rows), rtol=0, atol=1e-12)

@@ -43,9 +43,10 @@ def test_c_step_is_rk4_of_the_numpy_model(params):
         worst = max(worst, float(np.max(np.abs(x_c - x_py) / (1.0 + np.abs(x_py)))))
     assert worst < 1e-12
     assert moved > 1.0  # the arm really moved
-    q, dq, ddq = blk.output(2.0, x_c, (tau(2.0), np.zeros(2)))
+    q, dq, ddq, tau_f = blk.output(2.0, x_c, (tau(2.0), np.zeros(2)))
     np.testing.assert_array_equal(np.concatenate([q, dq]), x_c)
     np.testing.assert_allclose(ddq, blk.model.forward_dynamics(q, dq, tau(2.0)), rtol=1e-13, atol=1e-12)
+    np.testing.assert_array_equal(tau_f, np.zeros(2))      # no friction by default
 
 
 def test_update_is_a_pure_function_of_its_arguments():
@@ -72,19 +73,27 @@ def test_unstable_loop_with_the_block_plant_is_a_divergence():
     assert res.components["robot"] == "python slotine_li_2link"
 
 
-def test_master_fast_path_equals_the_pure_functions():
+@pytest.mark.parametrize("friction", [
+    {},
+    {"F_v": [5.0, 2.0], "F_c": [10.0, 5.0], "F_s": [12.0, 6.0], "v_s": [0.05, 0.05]},
+    {"friction": "lugre", "F_v": [0.5, 0.2], "F_c": [1.0, 0.5], "sigma0": [200.0, 100.0],
+     "sigma1": [1.5, 0.9]},
+], ids=["none", "static", "lugre"])
+def test_master_fast_path_equals_the_pure_functions(friction):
     """advance()/refresh() take one C call per step; they must give exactly what update() and
-    output() give, ddq included (the acceleration with the torque held over the last step)."""
+    output() give, ddq and tau_f included (at the new state, with the torque held over the last
+    step)."""
     from cosim.master import Master, Recorder
     from cosim.results import MemorySink
 
-    blk = arm(q0=[0.2, -0.3], dq0=[1.0, 0.5])
+    blk = arm(q0=[0.2, -0.3], dq0=[1.0, 0.5], **friction)
     mem = MemorySink()
     m = Master([blk], [], H, constants={("robot", "tau"): [3.0, -1.5]})
-    rec = Recorder(["robot.q", "robot.dq", "robot.ddq"], [2, 2, 2], [mem], chunk=64)
+    rec = Recorder(["robot.q", "robot.dq", "robot.ddq", "robot.tau_f"], [2, 2, 2, 2], [mem], chunk=64)
     m.run(0.5, recorder=rec)
     t, data = mem.arrays(rec.width)
-    ref = arm(q0=[0.2, -0.3], dq0=[1.0, 0.5])
+    assert (np.abs(data[:, 6:]).max() > 0.1) == bool(friction)
+    ref = arm(q0=[0.2, -0.3], dq0=[1.0, 0.5], **friction)
     x, u, rows = ref.initial_state(), (np.array([3.0, -1.5]), np.zeros(2)), []
     for k in range(t.size):
         # at t0 too: the master starts the blocks with the connected inputs (here the constant)
