@@ -28,6 +28,7 @@ from ..robots import native
 #: Parameter names of earlier versions -> the current ones (refused with this hint).
 RENAMED = {"viscous": "F_v", "coulomb": "F_c", "coulomb_eps": "eps_c"}
 MODELS = {"static": 0, "lugre": 1}     # FRICTION_STATIC, FRICTION_LUGRE of friction.h
+CODES = {code: name for name, code in MODELS.items()}
 V_S_DEFAULT = 0.1                      # rad/s; matters only with F_s > F_c
 
 
@@ -37,7 +38,9 @@ class FrictionParams:
 
     renamed: ClassVar[dict[str, str]] = RENAMED
 
-    friction: Literal["static", "lugre"] = "static"
+    # 0, 1: the FMU's codes, which an FMU's params carry once loaded (fmu_params), so that the
+    # block of the same arm built from them (its kinematics for the viewer) takes them too
+    friction: Literal["static", "lugre", 0, 1] = "static"
     F_v: Vector | None = None
     F_c: Vector | None = None
     eps_c: float = 0.01
@@ -65,16 +68,17 @@ class JointFriction:
     """
 
     def __init__(self, n: int, p: FrictionParams, *, F_v=0.0, F_c=0.0):
-        if p.friction not in MODELS:
+        model = CODES.get(p.friction, p.friction) if type(p.friction) is int else p.friction
+        if model not in MODELS:
             raise ValueError(f"friction: must be one of {', '.join(MODELS)}, got {p.friction!r}")
-        if p.friction == "lugre" and p.sigma2 is not None and p.F_v is not None:
+        if model == "lugre" and p.sigma2 is not None and p.F_v is not None:
             raise ValueError("sigma2: is LuGre's name for the viscous coefficient F_v: give one of them")
-        if p.friction != "lugre":
+        if model != "lugre":
             for name in ("sigma0", "sigma1", "sigma2"):
                 if getattr(p, name) is not None:
                     raise ValueError(f"{name}: applies to friction = \"lugre\" only")
         self.n = n
-        self.lugre = p.friction == "lugre"
+        self.lugre = model == "lugre"
         viscous = p.sigma2 if p.sigma2 is not None else p.F_v
         fv = _per_joint("sigma2" if p.sigma2 is not None else "F_v", viscous, n, F_v)
         fc = _per_joint("F_c", p.F_c, n, F_c)
@@ -85,7 +89,7 @@ class JointFriction:
         self.F_v, self.F_c = fv, fc
         self._lib = lib = native.friction_library()
         self._p = (native.FrictionParams * n)(*(
-            native.FrictionParams(MODELS[p.friction], fv[i], fc[i], float(p.eps_c), fs[i], vs[i],
+            native.FrictionParams(MODELS[model], fv[i], fc[i], float(p.eps_c), fs[i], vs[i],
                                   s0[i], s1[i]) for i in range(n)))
         joint = ctypes.c_int(0)
         why = lib.friction_problems(n, self._p, ctypes.byref(joint))
