@@ -221,7 +221,7 @@ def test_fmu_with_mixed_feedthrough_outputs_keeps_its_state_outputs_fresh(tmp_pa
     toml.write_text(text.replace(line, line.replace("description =", 'depends_on = ["tau"], description =')))
     path = fmu_build.build("slotine_li_2link", source_dir=src, out_dir=tmp_path / "out")
     blk = FMUBlock("robot", path)
-    assert blk.feedthrough == {"q": (), "dq": (), "ddq": ("tau",)}
+    assert blk.feedthrough == {"q": (), "dq": (), "ddq": ("tau",), "tau_f": ()}
     m = Master([blk], [], 1e-3, constants={("robot", "tau"): [1.0, 0.0]})
     mem = MemorySink()
     rec = Recorder(["robot.q", "robot.ddq"], [2, 2], [mem], chunk=64)
