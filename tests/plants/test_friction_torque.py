@@ -99,7 +99,8 @@ def lugre_open_loop(request, fmu_cache):
     params = dict(friction=1, F_v=F_V, F_c=F_C, F_s=F_S, v_s=V_S, sigma0=SIGMA0, sigma1=SIGMA1,
                   n_substeps=4, dq0=[0.4, -0.3])
     r = fmpy.simulate_fmu(str(path), stop_time=T, step_size=h, output_interval=h, output=names,
-                          input=input_table(v, t, tau=tau, tau_ext=np.zeros_like(tau)), start_values=start_values(v, **params))
+                          input=input_table(v, t, tau=tau, tau_ext=np.zeros_like(tau)),
+                          start_values=start_values(v, **params))
     cols = [np.asarray(r[n]).reshape(len(r), -1) for n in names]
     dq, tau_f, z = (np.hstack(cols[2 * i:2 * i + 2]) if v == 2 else cols[i] for i in range(3))
     return dq, tau_f, z
@@ -123,7 +124,7 @@ def test_lugre_friction_torque_is_bounded(lugre_open_loop):
     assert np.all(np.abs(SIGMA0 * z) <= F_S * (1 + 1e-12))
     bound = F_S + (F_V + SIGMA1 * (1 + F_S / F_C)) * np.abs(dq)
     assert np.all(np.abs(tau_f) <= bound + 1e-9)
-    assert np.abs(tau_f).max() > 0.9 * F_S[0]          # the bound is not vacuous: it breaks away
+    assert (np.abs(tau_f) / bound).max() > 0.8         # and nearly reached: not a vacuous bound
     sliding = np.abs(dq) > 0.5                          # far beyond v_s: z at its steady state
     assert np.all(np.abs(tau_f[sliding]) <= (F_S + F_V * np.abs(dq))[sliding] * (1 + 1e-3))
 
