@@ -304,14 +304,18 @@ def test_without_state_access_a_discard_stops_with_a_clear_message(tmp_path, ste
 
 def test_rejections_are_in_the_result_and_the_log(tmp_path, stepper, monkeypatch):
     from cosim import log
+    from cosim.log import process
     logged = []
-    orig = log.RunLog.event
 
-    def spy(self, t, text, level="INFO"):
-        logged.append((t, text, level))
-        return orig(self, t, text, level)
+    def spy_on(cls):   # the log in this process (RunLog) or through the writer (LogProcess)
+        orig = cls.event
 
-    monkeypatch.setattr(log.RunLog, "event", spy)
+        def spy(self, t, text, level="INFO"):
+            logged.append((t, text, level))
+            return orig(self, t, text, level)
+        monkeypatch.setattr(cls, "event", spy)
+    spy_on(log.RunLog)
+    spy_on(process.LogProcess)
     scn = tmp_path / "r.toml"
     scn.write_text(f'connections = ["s.x -> g.u", "g.y -> s.u"]\n[simulation]\nt_end = 0.3\nstep = 0.002\n'
                    f'[components.s]\nfmu = "{stepper[2]}"\n'
