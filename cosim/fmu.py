@@ -17,6 +17,7 @@ the simulation time.
 from __future__ import annotations
 
 import ctypes
+import os
 import re
 from collections import defaultdict
 from functools import lru_cache
@@ -82,8 +83,26 @@ def check_archive(path: Path) -> list[str]:
 
 def read_description(path: Path):
     """The FMU's model description (fmpy), after the archive checks."""
-    check_archive(path)
-    return _parse_description(path)
+    return _checked(path)[1]
+
+
+def _checked(path: Path) -> tuple[list[str], Any]:
+    """The archive's entry names (after its checks) and its model description, kept for the same
+    file (path, size, times, inode): a run reads each FMU more than once, some 3 ms each."""
+    try:
+        st = os.stat(path)
+        key = (os.fspath(path), st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino)
+    except (OSError, ValueError):   # the checks below say what is wrong with the path
+        key = None
+    got = _CHECKED.get(key) if key is not None else None
+    if got is None:
+        got = (check_archive(path), _parse_description(path))
+        if key is not None:
+            _CHECKED[key] = got
+    return got
+
+
+_CHECKED: dict[tuple, tuple[list[str], Any]] = {}
 
 
 def _parse_description(path: Path):
@@ -172,8 +191,7 @@ class FMUBlock(Block):
         self._where = where or f"components.{name}"
         self._file = file
         self._call_logger = fmi_call_logger
-        names = check_archive(self.path)
-        md = _parse_description(self.path)
+        names, md = _checked(self.path)
         self.fmi_version = int(md.fmiVersion.split(".")[0]) if md.fmiVersion[:1].isdigit() else 0
         if self.fmi_version not in (2, 3):
             raise FMUFileError(f"{self.path}: FMI {md.fmiVersion} is not supported (2.0 and 3.0 are)")

@@ -127,9 +127,25 @@ def load_model(model_dir: Path, *, name: str | None = None,
     path = Path(model_dir) / "model.toml"
     try:
         text = path.read_bytes()
-        data = tomllib.loads(text.decode("utf-8"))
     except FileNotFoundError:
         raise UserError(f"{path}: no model.toml") from None
+    # A run reads each model.toml several times (sizes, defaults, the build's key), some 4 ms of
+    # parsing each: the checked result is kept for the same file, text and arguments.
+    key = (str(path), text, repr(sorted((start_values or {}).items())), repr(sorted((sizes or {}).items())), name)
+    spec = _LOADED.get(key)
+    if spec is None:
+        spec = _LOADED[key] = _load_model(path, text, name=name, start_values=start_values, sizes=sizes)
+    return spec
+
+
+_LOADED: dict[tuple, ModelSpec] = {}
+
+
+def _load_model(path: Path, text: bytes, *, name: str | None,
+                start_values: Mapping[str, float | int | Sequence[float]] | None,
+                sizes: Mapping[str, int] | None) -> ModelSpec:
+    try:
+        data = tomllib.loads(text.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise UserError(f"{path}: not valid TOML: {e}") from None
 
@@ -187,7 +203,7 @@ def load_model(model_dir: Path, *, name: str | None = None,
                            f"'{taken[k]}' (a vector of size n takes vr .. vr+n-1)")
             taken[k] = v.name
 
-    name = name or Path(model_dir).name
+    name = name or path.parent.name
     if not _IDENT.match(name):
         raise fail(f"model name '{name}' must be a C identifier (it is the modelIdentifier)")
     digest = hashlib.sha256(text + _canonical(overrides).encode() + _canonical(named).encode())
