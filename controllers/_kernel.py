@@ -27,7 +27,7 @@ KERNELS = Path(__file__).resolve().parent / "kernels"
 ARM_DIR = FMUS_DIR / "serial_arm"
 COMMON = FMUS_DIR / "common"
 MAX_ARGS = 16
-MODEL_TWOLINK, MODEL_SERIAL = 1, 2
+MODEL_TWOLINK, MODEL_SERIAL, MODEL_TWOLINK_ELASTIC = 1, 2, 3
 
 _D = ctypes.c_double
 _P = ctypes.c_void_p
@@ -95,6 +95,7 @@ def _addr(a: np.ndarray) -> int:
 
 def c_model(model: Any, keep: list) -> LawModel | None:
     """The C form of a dynamics model (``law_model``), or None when it has none."""
+    from cosim.robots.flexible import SlotineLi2LinkFlexible
     from cosim.robots.serial import BaseParameterModel, SerialArm
     from cosim.robots.twolink import SlotineLi2Link
 
@@ -102,6 +103,9 @@ def c_model(model: Any, keep: list) -> LawModel | None:
     m.n, m.p = model.n, len(model.theta)
     if type(model) is SlotineLi2Link:
         m.kind = MODEL_TWOLINK
+        return m
+    if type(model) is SlotineLi2LinkFlexible and type(model.arm) is SlotineLi2Link:
+        m.kind = MODEL_TWOLINK_ELASTIC
         return m
     if type(model) is BaseParameterModel and type(model.model) is SerialArm:
         arm: SerialArm = model.model

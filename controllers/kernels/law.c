@@ -233,6 +233,16 @@ void lm_regressor(const law_model *m, const double *q, const double *dq, const d
         twolink_regressor(q, dq, v, a, Y);
         return;
     }
+    if (m->kind == LAW_MODEL_TWOLINK_ELASTIC) {   /* [Y, (0, a_2)^T, diag(v)], 2 x 7 */
+        double Yr[8];
+        twolink_regressor(q, dq, v, a, Yr);
+        const double tail[6] = {0.0, v[0], 0.0, a[1], 0.0, v[1]};
+        for (int i = 0; i < 2; i++) {
+            for (int j = 0; j < 4; j++) Y[i * 7 + j] = Yr[i * 4 + j];
+            for (int j = 0; j < 3; j++) Y[i * 7 + 4 + j] = tail[i * 3 + j];
+        }
+        return;
+    }
     double Yf[LAW_MAX_N * ARM_MAX_DOF * 13];
     const int n = m->n, p = m->p, nf = m->nfull;
     arm_regressor(m->arm, m->flags, q, dq, v, a, Yf);
@@ -247,14 +257,21 @@ void lm_torque(const law_model *m, const double *theta, const double *q, const d
         twolink_torque(theta, q, dq, v, a, tau);
         return;
     }
+    if (m->kind == LAW_MODEL_TWOLINK_ELASTIC) {   /* (D + J) a + C v + B v */
+        twolink_torque(theta, q, dq, v, a, tau);
+        tau[0] = tau[0] + 0.0 + theta[5] * v[0];
+        tau[1] = tau[1] + theta[4] * a[1] + theta[6] * v[1];
+        return;
+    }
     double full[ARM_MAX_DOF * 13];
     arm_rnea(m->arm, serial_full(m, theta, full), m->flags, q, dq, v, a, tau);
 }
 
 void lm_inertia(const law_model *m, const double *theta, const double *q, double *D)
 {
-    if (m->kind == LAW_MODEL_TWOLINK) {
+    if (m->kind == LAW_MODEL_TWOLINK || m->kind == LAW_MODEL_TWOLINK_ELASTIC) {
         twolink_inertia(theta, q, D);
+        if (m->kind == LAW_MODEL_TWOLINK_ELASTIC) D[3] += theta[4];   /* + J2; J1 is in a1 */
         return;
     }
     double full[ARM_MAX_DOF * 13];
@@ -268,6 +285,11 @@ double lm_kinetic(const law_model *m, const double *theta, const double *q, cons
     lm_inertia(m, theta, q, D);
     if (m->kind == LAW_MODEL_TWOLINK)   /* the Python model's order of operations */
         return 0.5 * (x[0] * (D[0] * x[0] + D[1] * x[1]) + x[1] * (D[2] * x[0] + D[3] * x[1]));
+    if (m->kind == LAW_MODEL_TWOLINK_ELASTIC) {   /* the rigid arm's, + 1/2 J2 x2^2 */
+        twolink_inertia(theta, q, D);
+        return 0.5 * (x[0] * (D[0] * x[0] + D[1] * x[1]) + x[1] * (D[2] * x[0] + D[3] * x[1]))
+               + 0.5 * theta[4] * (x[1] * x[1]);
+    }
     law_matTvec(n, n, D, x, Dx);        /* x^T D, then . x: numpy's dq @ D @ dq */
     return 0.5 * law_dot(n, Dx, x);
 }

@@ -21,7 +21,10 @@
 #define LAW_MAX_P 256          /* model parameters: 13 per joint at most (10 + armature + 2 friction) */
 #define LAW_MAX_ARGS 16
 
-enum { LAW_MODEL_TWOLINK = 1, LAW_MODEL_SERIAL = 2 };
+/* TWOLINK: Slotine & Li's arm in a1..a4; SERIAL: a serial arm in base parameters; TWOLINK_ELASTIC:
+ * the rigid reduced model of that arm with elastic joints, theta_A = (a1 + J1, a2, a3, a4, J2, B1,
+ * B2), Y_A = [Y, (0, a_2)^T, diag(v)] (cosim/robots/flexible.py) */
+enum { LAW_MODEL_TWOLINK = 1, LAW_MODEL_SERIAL = 2, LAW_MODEL_TWOLINK_ELASTIC = 3 };
 
 /* The robot model a law names (cosim.robots.catalog.dynamics_model), in its parameters theta. */
 typedef struct {

@@ -62,6 +62,11 @@ VARIANTS = [
     ("computed_torque", {"K_s": {"num": [20.0, 100.0, 50.0], "den": [1.0, 0.0]}}),  # a K(s): V on (e, e', x)
     ("passivity", {"L_s": {"num": [20.0, 10.0], "den": [1.0, 0.0]}}),             # L(s) = 20 + 10/s
     ("slotine_li", {"Gamma_inv": [[0.2, 0.05, 0, 0], [0.05, 0.1, 0, 0], [0, 0, 0.1, 0], [0, 0, 0, 0.3]]}),
+    # the rigid reduced model of the elastic arm (theta_A, 7 parameters)
+    ("slotine_li", {"model": "slotine_li_2link_flexible"}),
+    ("passivity", {"model": "slotine_li_2link_flexible"}),
+    ("computed_torque", {"model": "slotine_li_2link_flexible"}),
+    ("sadegh_horowitz", {"model": "slotine_li_2link_flexible"}),
     ("kelly_carelli", {"K_p": [[400.0, 30.0], [30.0, 300.0]], "K_v": [[40.0, 5.0], [5.0, 30.0]], "w": 20.0,
                        "Gamma_inv": [[0.03, 0.01, 0, 0], [0.01, 0.05, 0, 0], [0, 0, 0.1, 0], [0, 0, 0, 0.3]]}),
     ("sadegh_horowitz", {"L1": 0.0, "L2": 0.0}),                    # L(s) = L0: no integrator states
@@ -97,9 +102,10 @@ def assert_runs_as_the_python_law(name: str, t_end: float, overrides: dict, boun
         np.testing.assert_allclose(g, w, rtol=0, atol=1e-9 * (1 + np.abs(w).max()), err_msg=port)
 
 
-@pytest.mark.parametrize("scenario", ["slotine_li_2link_friction", "puma560_motors"])
-def test_twins_on_serial_models_run_as_the_python_law(scenario, bound):
-    """The serial-arm model in C (base parameters; friction columns, the Puma's motors)."""
+@pytest.mark.parametrize("scenario", ["slotine_li_2link_friction", "puma560_motors", "slotine_li_2link_flexible"])
+def test_twins_on_other_models_run_as_the_python_law(scenario, bound):
+    """The serial-arm model in C (base parameters; friction columns, the Puma's motors), and the
+    elastic arm's rigid reduced model."""
     scn = ROOT / "scenarios" / f"{scenario}.toml"
     fast = cosim.run(scn, t_end=0.5, log=False)
     slow = cosim.run(scn, t_end=0.5, log=False, overrides={"controller.params.compiled": False})
