@@ -1,9 +1,10 @@
 """A run's log written by a child process, the *writer*: the run's process never imports rerun.
 
-Importing rerun takes about 0.7 s in a fresh process (0.3 s of it ``rerun.blueprint``), longer
+Importing rerun takes about 0.6-0.7 s in a fresh process (0.3 s of it ``rerun.blueprint``), longer
 than building and simulating the default scenario, and sending to Rerun costs the simulating
-process about 4 us a step. ``cosim run`` therefore starts the writer (``python -m
-cosim.log.process``) at its very beginning; the writer imports rerun on the other core while
+process about 4 us a step. ``cosim run`` therefore starts the writer at its very beginning (a
+fork of the CLI's process, which then has imported only the standard library: no interpreter
+start of its own; elsewhere ``python -m cosim.log.process``); the writer imports rerun on the other core while
 the run's process builds the scenario and simulates, and receives the recorder's chunks over a
 pipe. The run's process keeps what needs the run's objects: the plan of the signals (checked
 there, so that a bad layout is refused before anything runs), the arm's kinematics (the poses of
@@ -57,6 +58,7 @@ import select
 import struct
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -73,10 +75,13 @@ _session: LogProcess | None = None   # the Python API's writer, kept for the ses
 
 
 def prestart() -> None:
-    """Start a writer now (the CLI's first step), for :meth:`LogProcess.take_started` to use."""
+    """Start a writer now (the CLI's first step), for :meth:`LogProcess.take_started` to use: a
+    fork of this process, which has no threads yet and has imported only the standard library and
+    the CLI, so that the writer needs no interpreter start of its own (some 0.1 s of the command's
+    critical path: the writer's import of rerun is the longest thing a short run waits for)."""
     global _pending
     if _pending is None:
-        _pending = LogProcess.start()
+        _pending = LogProcess.start(fork=hasattr(os, "fork") and threading.active_count() == 1)
 
 
 @atexit.register
@@ -131,12 +136,15 @@ class LogProcess:
         return w
 
     @classmethod
-    def start(cls, *, persistent: bool = False) -> LogProcess:
-        root = str(Path(__file__).resolve().parents[2])   # this checkout's cosim, in the child too
-        env = dict(os.environ)
-        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-        proc = subprocess.Popen([sys.executable, "-m", "cosim.log.process"], stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, env=env, start_new_session=True)
+    def start(cls, *, persistent: bool = False, fork: bool = False) -> LogProcess:
+        if fork:
+            proc: Any = _Forked()
+        else:
+            root = str(Path(__file__).resolve().parents[2])   # this checkout's cosim, in the child too
+            env = dict(os.environ)
+            env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+            proc = subprocess.Popen([sys.executable, "-m", "cosim.log.process"], stdin=subprocess.PIPE,
+                                    stdout=subprocess.PIPE, env=env, start_new_session=True)
         if hasattr(fcntl, "F_SETPIPE_SZ"):   # fewer waits on a child that is busy writing
             try:
                 fcntl.fcntl(proc.stdin.fileno(), fcntl.F_SETPIPE_SZ, PIPE_BYTES)
@@ -363,6 +371,58 @@ class LogProcess:
         where = f"run log {self.path}" if self.path is not None else "run log"
         self.error = CosimError(what if what.startswith(where) else f"{where}: {what}")
         return self.error
+
+
+class _Forked:
+    """The writer as a fork of this process, with the part of :class:`subprocess.Popen` that
+    :class:`LogProcess` uses (pid, stdin, stdout, poll, wait, kill, returncode)."""
+
+    def __init__(self) -> None:
+        r_in, w_in = os.pipe()
+        r_out, w_out = os.pipe()
+        pid = os.fork()
+        if pid == 0:   # the child: its own session, the pipes as stdin and stdout; never returns
+            try:
+                os.setsid()
+                os.dup2(r_in, 0)
+                os.dup2(w_out, 1)
+                for fd in (r_in, w_in, r_out, w_out):
+                    os.close(fd)
+                _child()
+            finally:
+                os._exit(1)
+        os.close(r_in)
+        os.close(w_out)
+        self.pid = pid
+        self.stdin = os.fdopen(w_in, "wb", buffering=0)
+        self.stdout = os.fdopen(r_out, "rb", buffering=0)
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            try:
+                pid, status = os.waitpid(self.pid, os.WNOHANG)
+            except ChildProcessError:   # reaped elsewhere: it has ended, how is not known
+                self.returncode = 0
+                return 0
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() >= deadline:
+                raise subprocess.TimeoutExpired(f"log writer {self.pid}", timeout)
+            time.sleep(0.002)
+        return self.returncode  # type: ignore[return-value]
+
+    def kill(self) -> None:
+        if self.poll() is None:
+            try:
+                os.kill(self.pid, 9)
+            except ProcessLookupError:
+                pass
 
 
 def _read_all(f) -> bytes:
