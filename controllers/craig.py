@@ -47,8 +47,6 @@ divergence, naming the time and the estimate. The scenario says which settings i
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from cosim.errors import DivergedError
@@ -83,7 +81,7 @@ class Craig(PDAdaptive):
 
     def theta_hat_initial(self):
         th = self.vector("theta_hat0", self.params.theta_hat0, self.model.theta)
-        g = self.margin(th)[0] if self._set else 0.0
+        g = self.model.inertia_margin(th, self.params.epsilon)[0] if self._set else 0.0
         if g > 0:
             raise ValueError(f"theta_hat0 = {np.array2string(th, precision=4)} lies outside the projection set "
                              f"a2 (a1 - a2) >= a3^2 + a4^2 + epsilon (epsilon = {self.params.epsilon:g}; "
@@ -91,14 +89,7 @@ class Craig(PDAdaptive):
         return th
 
     def constraint(self, th):
-        return self.margin(th) if self._set else None
-
-    def margin(self, th):
-        """g(theta_hat) of the projection set {g <= 0} and its gradient."""
-        a1, a2, a3, a4 = th.tolist()
-        b = 2.0 * a2 - a1
-        R = math.sqrt(b * b + 4.0 * (a3 * a3 + a4 * a4 + self.params.epsilon))
-        return R - a1, np.array([-b / R - 1.0, 2.0 * b / R, 4.0 * a3 / R, 4.0 * a4 / R])
+        return self.model.inertia_margin(th, self.params.epsilon) if self._set else None
 
     def law(self, t, s, theta_hat):
         a = self.outer(s)                                                   # (38, 40)

@@ -51,8 +51,6 @@ diag(0.03, 0.05, 0.1, 0.3), kappa = 0, theta_hat(0) = (2.5, 0.8, 0.7, 0.3).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from cosim.params import Gain
@@ -122,9 +120,7 @@ class MiddletonGoodwin(AdaptiveController):
     def constraint(self, th):
         if not self._twolink:
             return None
-        a1, a2, a3, a4 = th.tolist()
-        s = math.sqrt((2 * a2 - a1) ** 2 + 4 * a3 * a3 + 4 * a4 * a4 + 4 * self.epsilon)
-        return s - a1, np.array([-(2 * a2 - a1) / s - 1, 2 * (2 * a2 - a1) / s, 4 * a3 / s, 4 * a4 / s])
+        return self.model.inertia_margin(th, self.epsilon)
 
     def Y_D(self, q, x):
         """Y_D(q, x) theta = D(q; theta) x."""

@@ -6,33 +6,14 @@
  *   th' = Proj(-Gamma^-1 Y(q, q', q'')^T D(q; th)^-1 (e' + lambda_P e))    (49)
  *   V = x^T P x + theta_tilde^T Gamma theta_tilde,  x = (e, e')            (52)
  *
- * with th = theta_hat. Proj is controllers/base.py's (Krstic, Kanellakopoulos & Kokotovic 1995,
- * App. E) on craig.py's set {g <= 0} of the two-link arm, g(a) = sqrt((2 a2 - a1)^2 + 4 a3^2
- * + 4 a4^2 + 4 epsilon) - a1: where g > 0 and the rate points outwards, its component along
- * Gamma^-1 grad g is removed, in the proportion min(1, g / delta).
+ * with th = theta_hat. Proj is controllers/base.py's (law_project) on the two-link arm's set of
+ * estimates with D(q; theta_hat) > 0 at every q, with the margin epsilon
+ * (law_twolink_inertia_margin).
  * arg: K_p, K_v, lambda_P (n x n), P (2n x 2n); k: epsilon, delta, whether the set applies (the
  * model is the two-link arm). x = theta_hat. Returns 1 when D(q; theta_hat) is not positive
  * definite: the Python law reports the divergence. */
-#include <math.h>
-
 #include "law.h"
 #include "pd_adaptive.h"
-
-/* the projection of the rate dx (p = 4: a1..a4), as base.py's AdaptiveController._rate */
-static void project(const law_ctx *c, const double *th, double *dx)
-{
-    const double epsilon = c->k[0], delta = c->k[1];
-    const double a1 = th[0], a2 = th[1], a3 = th[2], a4 = th[3];
-    const double b = 2.0 * a2 - a1, R = sqrt(b * b + 4.0 * (a3 * a3 + a4 * a4 + epsilon));
-    const double g = R - a1, dg[4] = {-b / R - 1.0, 2.0 * b / R, 4.0 * a3 / R, 4.0 * a4 / R};
-    if (!(g > 0.0)) return;
-    const double gr = law_dot(4, dg, dx);
-    if (!(gr > 0.0)) return;
-    double Gdg[4];
-    law_matvec(4, 4, c->Gamma_inv, dg, Gdg);
-    const double cg = fmin(1.0, g / delta), k = gr / law_dot(4, dg, Gdg);
-    for (int j = 0; j < 4; j++) dx[j] = dx[j] - cg * Gdg[j] * k;
-}
 
 int law_kernel(const law_ctx *c, const law_signals *s, const double *x, double *y, double *dx)
 {
@@ -50,6 +31,10 @@ int law_kernel(const law_ctx *c, const law_signals *s, const double *x, double *
     law_matTvec(n, p, Y, DinvsP, rho);
     for (int j = 0; j < p; j++) rho[j] = -rho[j];                /* (49) */
     law_adaptive_end(c, tau, x, pd_error_quadratic(n, c->arg[3], s), rho, y, dx);   /* (52) */
-    if (c->k[2] != 0.0) project(c, x, dx);
+    if (c->k[2] != 0.0) {                                        /* Proj on D(q; theta_hat) > 0 */
+        double dg[4];
+        const double g = law_twolink_inertia_margin(x, c->k[0], dg);
+        law_project(p, c->Gamma_inv, c->k[1], g, dg, dx);
+    }
     return 0;
 }

@@ -9,20 +9,19 @@
  *
  * arg: K_p, K_v (n x n); k: w. x = (theta_hat, q'_f, a_f). */
 #include "law.h"
+#include "pd_adaptive.h"
 
 int law_kernel(const law_ctx *c, const law_signals *s, const double *x, double *y, double *dx)
 {
     const int n = c->n, p = c->p;
     const double *K_p = c->arg[0], *K_v = c->arg[1], w = c->k[0];
     const double *dq_f = x + p, *a_f = x + p + n;
-    double a[LAW_MAX_N], Kp_e[LAW_MAX_N], ddq_f[LAW_MAX_N], r_f[LAW_MAX_N], v[LAW_MAX_N];
+    double a[LAW_MAX_N], ddq_f[LAW_MAX_N], r_f[LAW_MAX_N], v[LAW_MAX_N];
     double D[LAW_MAX_N * LAW_MAX_N], Dr[LAW_MAX_N], tau[LAW_MAX_N];
     double Y[LAW_MAX_N * LAW_MAX_P], rho[LAW_MAX_P];
 
-    law_matvec(n, n, K_v, s->de, a);
-    law_matvec(n, n, K_p, s->e, Kp_e);
+    pd_outer(n, K_p, K_v, s, a);                       /* (38, 40) */
     for (int i = 0; i < n; i++) {
-        a[i] = s->ddq_d[i] - a[i] - Kp_e[i];           /* (38, 40) */
         ddq_f[i] = w * (s->dq[i] - dq_f[i]);           /* W[q''] = (q'_f)' */
         r_f[i] = ddq_f[i] - a_f[i];                    /* W[q'' - a] without q'' */
         v[i] = dq_f[i] + a_f[i] / w;                   /* v_KC */

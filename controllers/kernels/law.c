@@ -177,6 +177,28 @@ void law_slotine_li_end(const law_ctx *c, const law_signals *s, const double *K_
     law_adaptive_end(c, tau, theta_hat, lm_kinetic(c->model, c->theta, s->q, r), rho, y, dx);
 }
 
+void law_project(int p, const double *G, double delta, double g, const double *dg, double *rate)
+{
+    if (!(g > 0.0)) return;
+    const double gr = law_dot(p, dg, rate);
+    if (!(gr > 0.0)) return;
+    double Gdg[LAW_MAX_P];
+    law_matvec(p, p, G, dg, Gdg);
+    const double cg = fmin(1.0, g / delta), k = gr / law_dot(p, dg, Gdg);
+    for (int j = 0; j < p; j++) rate[j] = rate[j] - cg * Gdg[j] * k;
+}
+
+double law_twolink_inertia_margin(const double *th, double epsilon, double *dg)
+{
+    const double a1 = th[0], a2 = th[1], a3 = th[2], a4 = th[3];
+    const double b = 2.0 * a2 - a1, R = sqrt(b * b + 4.0 * (a3 * a3 + a4 * a4 + epsilon));
+    dg[0] = -b / R - 1.0;
+    dg[1] = 2.0 * b / R;
+    dg[2] = 4.0 * a3 / R;
+    dg[3] = 4.0 * a4 / R;
+    return R - a1;
+}
+
 /* ---- the two-link arm of Slotine & Li (cosim/robots/twolink.py), parameters a1..a4 ---- */
 
 static void twolink_regressor(const double *q, const double *dq, const double *v, const double *a,
@@ -276,6 +298,21 @@ void lm_inertia(const law_model *m, const double *theta, const double *q, double
     }
     double full[ARM_MAX_DOF * 13];
     arm_mass_matrix(m->arm, serial_full(m, theta, full), m->flags, q, D);
+}
+
+void lm_coriolis(const law_model *m, const double *theta, const double *q, const double *dq,
+                 double *C)
+{
+    if (m->kind == LAW_MODEL_TWOLINK || m->kind == LAW_MODEL_TWOLINK_ELASTIC) {   /* J adds none */
+        const double h = theta[2] * sin(q[1]) - theta[3] * cos(q[1]), dq1 = dq[0], dq2 = dq[1];
+        C[0] = -h * dq2;
+        C[1] = -h * (dq1 + dq2);
+        C[2] = h * dq1;
+        C[3] = 0.0;
+        return;
+    }
+    double full[ARM_MAX_DOF * 13];
+    arm_coriolis(m->arm, serial_full(m, theta, full), q, dq, C);
 }
 
 double lm_kinetic(const law_model *m, const double *theta, const double *q, const double *x)

@@ -89,6 +89,8 @@ void lm_regressor(const law_model *m, const double *q, const double *dq, const d
 void lm_torque(const law_model *m, const double *theta, const double *q, const double *dq,
                const double *v, const double *a, double *tau);          /* Y theta without Y */
 void lm_inertia(const law_model *m, const double *theta, const double *q, double *D);
+void lm_coriolis(const law_model *m, const double *theta, const double *q, const double *dq,
+                 double *C);                                            /* Christoffel C, eq. 18 */
 double lm_kinetic(const law_model *m, const double *theta, const double *q, const double *x);
                                                                         /* 1/2 x^T D(q) x */
 
@@ -113,6 +115,15 @@ void law_lti_y(const law_lti *G, const double *x, const double *e, const double 
 void law_lti_dx(const law_lti *G, const double *x, const double *e, double *dx);
 /* s G(s) e = C (A x + B e) + D e' for a proper G (k = 0): no q'' needed. */
 void law_lti_sy(const law_lti *G, const double *x, const double *e, const double *de, double *y);
+
+/* The projection of controllers/base.py's AdaptiveController._rate (Krstic, Kanellakopoulos &
+ * Kokotovic 1995, App. E) on a set {g <= 0}: where g > 0 and the rate points outwards
+ * (grad g . rate > 0), its component along G grad g is removed in the proportion min(1, g / delta).
+ * G: the update's gain (p x p). */
+void law_project(int p, const double *G, double delta, double g, const double *dg, double *rate);
+/* The two-link arm's set of estimates with D(q; theta) positive definite at every q, with the
+ * margin epsilon (SlotineLi2Link.inertia_margin): g(theta), and its gradient in dg (4). */
+double law_twolink_inertia_margin(const double *theta, double epsilon, double *dg);
 
 /* The common end of an adaptive law: y = (tau, theta_hat, V_err + V_theta) and
  * dx[0:p] = Gamma^-1 rho (eq. 97's form; the law fills any extra states' rates after p). */

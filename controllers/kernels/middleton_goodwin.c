@@ -3,8 +3,8 @@
  *
  *   Y_f = w Y_D + Z,  eps = Y_f theta_hat - tau_f,  tau_f' = w (tau - tau_f)             (72, 74)
  *   rho = -Y_f^T eps / (1 + kappa |Y_f|_F^2),  theta_hat' = Proj(Gamma^-1 rho)
- *   Proj: g = sqrt((2 a2 - a1)^2 + 4 a3^2 + 4 a4^2 + 4 epsilon) - a1 <= 0 (D_hat > 0), boundary
- *   layer delta (Krstic, Kanellakopoulos & Kokotovic 1995, App. E, as the base's rate_of)
+ *   Proj: on D(q; theta_hat) > 0 with the margin epsilon (law_twolink_inertia_margin), boundary
+ *   layer delta (law_project, as the base's rate_of)
  *   a = q_d'' - K_v e' - K_p e                                                          (38, 40)
  *   D_hat' = C_hat + C_hat^T + D(q; theta_hat')                                         (80)
  *   tau = Y(q, q', q', a) theta_hat + (1/w) [Y_f theta_hat' - D_hat' D_hat^-1 eps]      (79)
@@ -12,10 +12,9 @@
  *
  * The projection is the two-link arm's (MiddletonGoodwin.constraint); other models have none.
  * arg: K_p, K_v (n x n). k: w, kappa, epsilon, delta. x = (theta_hat, Z (n x p), tau_f). */
-#include <math.h>
-
 #include "filtered_regressor.h"
 #include "lu.h"
+#include "pd_adaptive.h"
 
 /* numpy's sum of the squares of the n p entries (pairwise: eight partial sums from 8 terms on). */
 static double sum_squares(int m, const double *A)
@@ -35,19 +34,6 @@ static double sum_squares(int m, const double *A)
     return s;
 }
 
-/* The Christoffel C(q, q'; theta) of eq. 18: SlotineLi2Link.coriolis, or the serial arm's at E theta. */
-static void coriolis(const law_model *m, const double *theta, const double *q, const double *dq, double *C)
-{
-    if (m->kind == LAW_MODEL_TWOLINK) {
-        const double h = theta[2] * sin(q[1]) - theta[3] * cos(q[1]), dq1 = dq[0], dq2 = dq[1];
-        C[0] = -h * dq2; C[1] = -h * (dq1 + dq2); C[2] = h * dq1; C[3] = 0.0;
-        return;
-    }
-    double full[ARM_MAX_DOF * 13];
-    law_matvec(m->nfull, m->p, m->E, theta, full);
-    arm_coriolis(m->arm, full, q, dq, C);
-}
-
 int law_kernel(const law_ctx *c, const law_signals *s, const double *x, double *y, double *dx)
 {
     const int n = c->n, p = c->p;
@@ -56,7 +42,7 @@ int law_kernel(const law_ctx *c, const law_signals *s, const double *x, double *
     const double *th = x, *Z = x + p, *tau_f = Z + n * p;
     double *dZ = dx + p, *dtau_f = dZ + n * p;
     double Yf[LAW_MAX_N * LAW_MAX_P], Y[LAW_MAX_N * LAW_MAX_P], eps[LAW_MAX_N], rho[LAW_MAX_P];
-    double dth[LAW_MAX_P], a[LAW_MAX_N], t1[LAW_MAX_N], t2[LAW_MAX_N], tau[LAW_MAX_N], z[LAW_MAX_N];
+    double dth[LAW_MAX_P], a[LAW_MAX_N], tau[LAW_MAX_N], z[LAW_MAX_N];
     double D[LAW_MAX_N * LAW_MAX_N], dD[LAW_MAX_N * LAW_MAX_N], C[LAW_MAX_N * LAW_MAX_N];
     double Yfd[LAW_MAX_N], dDz[LAW_MAX_N];
 
@@ -68,25 +54,13 @@ int law_kernel(const law_ctx *c, const law_signals *s, const double *x, double *
         for (int j = 0; j < p; j++) rho[j] /= nrm;
     }
     law_matvec(p, p, G, rho, dth);                     /* theta_hat' now, projected: */
-    if (c->model->kind == LAW_MODEL_TWOLINK) {
-        const double a1 = th[0], a2 = th[1], a3 = th[2], a4 = th[3];
-        const double sq = sqrt(pow(2 * a2 - a1, 2.0) + 4 * a3 * a3 + 4 * a4 * a4 + 4 * epsilon);
-        const double g = sq - a1;
-        if (g > 0) {
-            const double dg[4] = {-(2 * a2 - a1) / sq - 1, 2 * (2 * a2 - a1) / sq, 4 * a3 / sq, 4 * a4 / sq};
-            const double gr = law_dot(p, dg, dth);
-            if (gr > 0) {
-                double Gdg[4];
-                law_matvec(p, p, G, dg, Gdg);
-                const double cc = g / delta < 1.0 ? g / delta : 1.0, q = gr / law_dot(p, dg, Gdg);
-                for (int j = 0; j < p; j++) dth[j] = dth[j] - cc * Gdg[j] * q;
-            }
-        }
+    if (c->model->kind == LAW_MODEL_TWOLINK) {         /* Proj on D(q; theta_hat) > 0 */
+        double dg[4];
+        const double g = law_twolink_inertia_margin(th, epsilon, dg);
+        law_project(p, G, delta, g, dg, dth);
     }
-    law_matvec(n, n, K_v, s->de, t1);
-    law_matvec(n, n, K_p, s->e, t2);
-    for (int i = 0; i < n; i++) a[i] = s->ddq_d[i] - t1[i] - t2[i];   /* (38, 40) */
-    coriolis(c->model, th, s->q, s->dq, C);            /* C(q, q'; theta_hat) */
+    pd_outer(n, K_p, K_v, s, a);                       /* (38, 40) */
+    lm_coriolis(c->model, th, s->q, s->dq, C);         /* C(q, q'; theta_hat) */
     lm_inertia(c->model, dth, s->q, dD);
     for (int i = 0; i < n; i++)
         for (int j = 0; j < n; j++) dD[n * i + j] = C[n * i + j] + C[n * j + i] + dD[n * i + j];   /* (80) */

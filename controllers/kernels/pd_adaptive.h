@@ -1,5 +1,6 @@
 /* What the compiled twins of tutorial section 3.2's laws share (spong_ortega.c, amestegui.c,
- * craig.c), as controllers/_pd_adaptive.py and controllers/base.py compute them: the PD outer loop
+ * craig.c; the outer loop also middleton_goodwin.c and kelly_carelli.c), as
+ * controllers/_pd_adaptive.py and controllers/base.py compute them: the PD outer loop
  * (eqs. 38, 40), B^T P x = e' + lambda_P e (eq. 50) and x^T P x with x = (e, e') (eqs. 52, 61),
  * in the Python forms' order of operations. Gains are n x n, row-major. */
 #ifndef COSIM_PD_ADAPTIVE_H

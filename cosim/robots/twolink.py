@@ -148,6 +148,16 @@ class SlotineLi2Link:
         Y.shape = (2, 4)
         return Y
 
+    def inertia_margin(self, theta, epsilon: float) -> tuple[float, np.ndarray]:
+        """g(theta) and its gradient for the set {g <= 0} of the estimates whose D(q; theta) is
+        positive definite at every q with a margin: g = sqrt((2 a2 - a1)^2 + 4 (a3^2 + a4^2 +
+        epsilon)) - a1 <= 0 iff a2 (a1 - a2) >= a3^2 + a4^2 + epsilon and a1 >= 0 (the projection
+        set of the laws that must keep D_hat invertible: craig, middleton_goodwin)."""
+        a1, a2, a3, a4 = np.asarray(theta, dtype=float).tolist()
+        b = 2.0 * a2 - a1
+        R = math.sqrt(b * b + 4.0 * (a3 * a3 + a4 * a4 + epsilon))
+        return R - a1, np.array([-b / R - 1.0, 2.0 * b / R, 4.0 * a3 / R, 4.0 * a4 / R])
+
     def regressor_Ddot(self, q, dq):
         """Y_Ddot(q, dq) with Y_Ddot @ (a1..a4) = D'(q, dq) dq, the rate of D along dq, in closed
         form (a filtered-regressor law needs it every step): only cos q2 and sin q2 vary, at rate dq2."""
