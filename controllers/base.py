@@ -191,10 +191,8 @@ class TrackingController(PythonBlock):
     def start(self, t0: float) -> None:
         _kernel.unbind(self)
         super().start(t0)
-        why = self.kernel_refusal()
-        if why is None and self.comm_step and hasattr(self, "_get_u"):   # run by a master
-            why = _kernel.bind(self, self.kernel)
-        self.compiled_refusal = why   # None: the compiled twin runs
+        if self.kernel_refusal() is None and self.comm_step and hasattr(self, "_get_u"):   # run by a master
+            _kernel.bind(self, self.kernel)
 
     # -- the block --------------------------------------------------------------------------------
     def signals(self, t: float, u: tuple) -> Signals:

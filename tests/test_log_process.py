@@ -252,7 +252,6 @@ def test_a_session_writer_that_failed_is_replaced() -> None:
     w = LogProcess.session()
     assert LogProcess.session() is w    # idle: the same one
     log = w.open(SIGNALS, layout=LAYOUT, path="/dev/full")
-    assert LogProcess.session() is not w   # busy (a run in another thread): another
     t, data = expected(100)
     deadline = time.monotonic() + 30
     with pytest.raises(CosimError, match="No space left on device"):
@@ -261,6 +260,21 @@ def test_a_session_writer_that_failed_is_replaced() -> None:
             time.sleep(0.05)
     log.close()
     assert log.error is not None and LogProcess.session() is not w
+
+
+def test_a_busy_session_writer_is_not_shared(tmp_path: Path) -> None:
+    """A run in another thread while one logs: a writer of its own, and the busy one, once
+    closed, ends (nobody will use it again)."""
+    w = LogProcess.session()
+    log = w.open(SIGNALS, layout=LAYOUT, path=tmp_path / "busy.rrd")
+    other = LogProcess.session()
+    assert other is not w
+    t, data = expected(100)
+    log.write(t, data)
+    log.close()
+    assert log.error is None and w._proc.wait(timeout=10) == 0
+    verify(tmp_path / "busy.rrd")
+    assert LogProcess.session() is other
 
 
 def test_a_session_writer_writes_one_log_after_another(tmp_path: Path) -> None:

@@ -26,7 +26,8 @@ TWINS = sorted(name for name in registry.names() if isinstance(registry.get(name
 
 
 def test_the_laws_with_twins():
-    assert {"slotine_li", "computed_torque", "passivity"} <= set(TWINS)
+    assert set(TWINS) >= {"computed_torque", "craig", "spong_ortega", "amestegui", "middleton_goodwin",
+                          "passivity", "slotine_li", "sadegh_horowitz", "kelly_carelli", "composite"}
 
 
 @pytest.fixture
