@@ -6,6 +6,10 @@
 (a) `cosim run SCENARIO` in a fresh process, end to end (process start to exit), minus the
     simulation wall time the run itself reports ("simulated 10 s in X s wall": the master's loop,
     including starting the blocks). Target (issue 6): <= 0.6 s beyond the simulation, with logging.
+    Twice: with the log server's spare writer ready (cosim.log.server: every run after the first,
+    the writer has imported rerun before the run starts; the bench starts a server of its own and
+    waits for its spare before each such run), and without a log server (COSIM_LOG_SERVER=0, as
+    a first run), where the writer is a fork of the run:
     The run's process does not import rerun: its log is written by a child process
     (cosim.log.process), started first thing, which imports rerun on the other core while the
     run is built and simulated, and which the run waits for at its end (the file closed). So the
@@ -41,16 +45,22 @@ import tempfile
 import time
 from pathlib import Path
 
+from cosim.log import server as log_server
+
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "slotine_li_2link.toml"
 SIM = re.compile(r"simulated \S+ s in ([0-9.]+) s wall")
 
 
 BYTECODE = True
+SERVER_NAME = f"bench-startup-{os.getpid()}"   # a log server of the bench's own, stopped at its end
 
 
-def _env() -> dict[str, str]:
+def _env(server: bool = False) -> dict[str, str]:
+    """The children's environment; ``server``: the runs use the bench's own log server."""
     env = dict(os.environ)
+    env["COSIM_LOG_SERVER"] = "1" if server else "0"
+    env["COSIM_LOG_SERVER_NAME"] = SERVER_NAME
     if BYTECODE:
         env.pop("PYTHONDONTWRITEBYTECODE", None)
         env["PYTHONPYCACHEPREFIX"] = str(Path(tempfile.gettempdir()) / "cosim-bench-pycache")
@@ -66,14 +76,17 @@ def _cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def run_once(scenario: Path, out: Path, extra: list[str] = (), flags: list[str] = ()
+def run_once(scenario: Path, out: Path, extra: list[str] = (), flags: list[str] = (), server: bool = False
              ) -> tuple[float, float, str, float]:
     """(end-to-end wall, reported simulation wall, stderr, CPU time of the process and its
-    children) of one `cosim run` in a new process."""
+    children) of one `cosim run` in a new process; ``server``: once the log server's spare writer
+    is ready (its CPU time is not counted: the server's children are not ours)."""
     cmd = [sys.executable, *extra, "-m", "cosim.cli", "run", str(scenario), "--out", str(out), "-q", *flags]
+    if server and log_server.wait_ready(60.0) is None:
+        raise SystemExit("the bench's log server did not get ready within 60 s")
     c0 = _cpu()
     t0 = time.perf_counter()
-    p = subprocess.run(cmd, capture_output=True, text=True, env=_env())
+    p = subprocess.run(cmd, capture_output=True, text=True, env=_env(server))
     wall = time.perf_counter() - t0
     cpu = _cpu() - c0
     if p.returncode != 0:
@@ -134,27 +147,46 @@ def main() -> None:
     floors = {"pass": [], "import numpy": [], "import rerun": [], writer: []}
     rows, bare = [], []
     load = []
+    served = []
+    os.environ["COSIM_LOG_SERVER_NAME"] = SERVER_NAME   # log_server.status() and stop() here
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         run_once(scn, out)  # build the FMU on first use, warm the page cache
         for code in floors:
             floor(code)
-        for _ in range(a.runs):  # interleaved, so that a change of the machine's load hits all alike
-            load.append(os.getloadavg()[0])
-            rows.append(run_once(scn, out))
-            bare.append(run_once(scn, out, flags=["--no-log"]))
-            for code, ts in floors.items():
-                ts.append(floor(code))
+        subprocess.run([sys.executable, "-m", "cosim.cli", "log-server", "start"], env=_env(True),
+                       check=True, capture_output=True)
+        try:
+            for _ in range(a.runs):  # interleaved, so that a change of the machine's load hits all alike
+                load.append(os.getloadavg()[0])
+                rows.append(run_once(scn, out))
+                served.append(run_once(scn, out, server=True))
+                bare.append(run_once(scn, out, flags=["--no-log"]))
+                for code, ts in floors.items():
+                    ts.append(floor(code))
+            n_served = (log_server.status() or {}).get("served")
+        finally:
+            log_server.stop()
         _, _, err, _ = run_once(scn, out, ["-X", "importtime"])
     med = {code: statistics.median(ts) for code, ts in floors.items()}
     walls = [r[0] for r in rows]
     sims = [r[1] for r in rows]
     beyond = [r[0] - r[1] for r in rows]
     beyond_bare = [r[0] - r[1] for r in bare]
+    beyond_served = [r[0] - r[1] for r in served]
     b = statistics.median(beyond)
+    bs = statistics.median(beyond_served)
     print(f"(a) `cosim run {scn.name}` with logging, {a.runs} runs in fresh processes (medians), "
           f"{'bytecode cached' if BYTECODE else 'no bytecode cache (sources compiled at each start)'}; "
           f"load average {statistics.median(load):.1f} on {os.cpu_count()} cores")
+    print("  with the log server's writer (every run after the first; the server served "
+          f"{n_served} of {a.runs})")
+    print(f"    end to end                        {statistics.median(r[0] for r in served):6.3f} s   "
+          f"CPU {statistics.median(r[3] for r in served):.3f} s (the run; its writer is the server's)")
+    print(f"    simulation (reported by the run)  {statistics.median(r[1] for r in served):6.3f} s")
+    print(f"    beyond the simulation             {bs:6.3f} s  (min {min(beyond_served):.3f}, "
+          f"max {max(beyond_served):.3f})   target <= 0.6 s: {'met' if bs <= 0.6 else 'NOT met'}")
+    print("  without a log server (COSIM_LOG_SERVER=0, or the first run: the writer is a fork of the run)")
     print(f"    end to end                        {statistics.median(walls):6.3f} s   "
           f"CPU {statistics.median(r[3] for r in rows):.3f} s (run + writer)")
     print(f"    simulation (reported by the run)  {statistics.median(sims):6.3f} s")

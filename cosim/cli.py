@@ -168,9 +168,41 @@ def cmd_run(a) -> int:
         if not a.no_log:   # refused input: the writer started above was not used
             from .log import process
             process.discard_pending()
+    if res.rrd is not None:   # no log server answered: leave one, for the next run's writer
+        from .log import process
+        process.leave_server()
     _summary(res, sys.stdout)
     if res.status in ("diverged", "halted"):
         return EXIT_RUN if a.strict else EXIT_OK
+    return EXIT_OK
+
+
+def cmd_log_server(a) -> int:
+    from .log import server
+
+    if a.action == "stop":
+        pid = server.stop()
+        print(f"log server {pid} stopped" if pid else "no log server is running")
+        return EXIT_OK
+    if a.action == "start":
+        if not server.enabled():
+            print("error: the log server is off here (COSIM_LOG_SERVER=0, or not Linux)", file=sys.stderr)
+            return EXIT_INPUT
+        server.launch()
+        if server.wait_ready(60.0) is None:
+            print("error: the log server did not get ready within 60 s", file=sys.stderr)
+            return EXIT_RUN
+    st = server.status()
+    if st is None:
+        print("no log server is running" + ("" if server.enabled() else " (off: COSIM_LOG_SERVER=0, or not Linux)"))
+        return EXIT_OK
+    import time
+    spare = {"ready": "ready", "starting": "starting (importing rerun)",
+             "next": "to start when the writer it handed out ends"}.get(st["spare"], st["spare"])
+    print(f"log server {st['pid']}: up {time.time() - st['started']:.0f} s, spare writer {spare}, "
+          f"{st['served']} run{'s' * (st['served'] != 1)} served, {st['writers']} writing now; "
+          f"ends after {st['idle_s']:.0f} s without a run")
+    print(f"  for {st['executable']} and {st['root']}")
     return EXIT_OK
 
 
@@ -366,6 +398,15 @@ def parser() -> argparse.ArgumentParser:
                    help="run every FMU in a child process (as isolate = true on each FMU component)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
+
+    ls = sub.add_parser("log-server", help="the resident log writer that saves `cosim run` rerun's import",
+                        description="The log server keeps a log writer that has imported rerun ready for the "
+                                    "next `cosim run` (0.6-1 s less per run). The first logged run starts it; it "
+                                    "ends after COSIM_LOG_SERVER_IDLE s (default 900) without a run. "
+                                    "COSIM_LOG_SERVER=0 turns it off.")
+    ls.add_argument("action", nargs="?", choices=("status", "start", "stop"), default="status",
+                    help="status (default), start (and wait until its writer is ready), or stop")
+    ls.set_defaults(func=cmd_log_server)
 
     c = sub.add_parser("check", help="validate a scenario without running it")
     c.add_argument("scenario")

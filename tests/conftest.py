@@ -10,6 +10,9 @@ import pytest
 from fault_modes import FAULT_DIR
 
 os.environ.setdefault("CI", "1")  # Rerun's CLI and viewer collect no analytics under CI
+# no resident log server: each test's `cosim run` makes its own writer, and none is left behind
+# (tests/test_log_server.py starts servers of its own)
+os.environ["COSIM_LOG_SERVER"] = "0"
 
 
 @pytest.fixture(scope="session", autouse=True)

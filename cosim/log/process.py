@@ -2,9 +2,10 @@
 
 Importing rerun takes about 0.6-0.7 s in a fresh process (0.3 s of it ``rerun.blueprint``), longer
 than building and simulating the default scenario, and sending to Rerun costs the simulating
-process about 4 us a step. ``cosim run`` therefore starts the writer at its very beginning (a
-fork of the CLI's process, which then has imported only the standard library: no interpreter
-start of its own; elsewhere ``python -m cosim.log.process``); the writer imports rerun on the other core while
+process about 4 us a step. ``cosim run`` therefore takes the log server's spare writer, which
+has imported rerun already (:mod:`cosim.log.server`), or else starts the writer at its very
+beginning (a fork of the CLI's process, which then has imported only the standard library: no
+interpreter start of its own; elsewhere ``python -m cosim.log.process``); the writer imports rerun on the other core while
 the run's process builds the scenario and simulates, and receives the recorder's chunks over a
 pipe. The run's process keeps what needs the run's objects: the plan of the signals (checked
 there, so that a bad layout is refused before anything runs), the arm's kinematics (the poses of
@@ -71,17 +72,36 @@ _HEAD = struct.Struct("<cQ")
 _CHUNK = struct.Struct("<QQ")
 
 _pending: LogProcess | None = None
+_leave_server = False   # prestart found no log server: cosim run leaves one behind
 _session: LogProcess | None = None   # the Python API's writer, kept for the session's next runs
 
 
 def prestart() -> None:
-    """Start a writer now (the CLI's first step), for :meth:`LogProcess.take_started` to use: a
-    fork of this process, which has no threads yet and has imported only the standard library and
-    the CLI, so that the writer needs no interpreter start of its own (some 0.1 s of the command's
-    critical path: the writer's import of rerun is the longest thing a short run waits for)."""
-    global _pending
+    """Start a writer now (the CLI's first step), for :meth:`LogProcess.take_started` to use: the
+    log server's spare, which has imported rerun already (:mod:`cosim.log.server`), if one is
+    ready; else a fork of this process, which has no threads yet and has imported only the
+    standard library and the CLI, so that the writer needs no interpreter start of its own (some
+    0.1 s of the command's critical path: the writer's import of rerun is the longest thing a
+    short run waits for)."""
+    global _pending, _leave_server
     if _pending is None:
-        _pending = LogProcess.start(fork=hasattr(os, "fork") and threading.active_count() == 1)
+        from . import server
+        proc, why = server.writer() if server.enabled() else (None, "off")
+        _leave_server = why in ("none", "stale")
+        if proc is not None:
+            _pending = LogProcess.start(proc=proc)
+        else:
+            _pending = LogProcess.start(fork=hasattr(os, "fork") and threading.active_count() == 1)
+
+
+def leave_server() -> None:
+    """After a logged ``cosim run`` whose writer was its own fork because no log server answered:
+    start one, so that the next run's writer has imported rerun before the run starts."""
+    global _leave_server
+    if _leave_server:
+        _leave_server = False
+        from . import server
+        server.launch()
 
 
 @atexit.register
@@ -136,9 +156,13 @@ class LogProcess:
         return w
 
     @classmethod
-    def start(cls, *, persistent: bool = False, fork: bool = False) -> LogProcess:
-        if fork:
-            proc: Any = _Forked()
+    def start(cls, *, persistent: bool = False, fork: bool = False, proc: Any = None) -> LogProcess:
+        """A new writer: ``python -m cosim.log.process``, a fork of this process (``fork``), or
+        ``proc``, a started one (the log server's, :func:`cosim.log.server.writer`)."""
+        if proc is not None:
+            pass
+        elif fork:
+            proc = _Forked()
         else:
             root = str(Path(__file__).resolve().parents[2])   # this checkout's cosim, in the child too
             env = dict(os.environ)
@@ -373,9 +397,35 @@ class LogProcess:
         return self.error
 
 
-class _Forked:
-    """The writer as a fork of this process, with the part of :class:`subprocess.Popen` that
-    :class:`LogProcess` uses (pid, stdin, stdout, poll, wait, kill, returncode)."""
+class NotPopen:
+    """A writer that is not a :class:`subprocess.Popen`, with the part of it that
+    :class:`LogProcess` uses (pid, stdin, stdout, poll, wait, kill, returncode): ``wait`` and
+    ``kill`` from the subclass's ``poll``."""
+
+    pid: int
+    returncode: int | None
+
+    def poll(self) -> int | None:
+        raise NotImplementedError
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() >= deadline:
+                raise subprocess.TimeoutExpired(f"log writer {self.pid}", timeout)
+            time.sleep(0.002)
+        return self.returncode  # type: ignore[return-value]
+
+    def kill(self) -> None:
+        if self.poll() is None:
+            try:
+                os.kill(self.pid, 9)
+            except ProcessLookupError:
+                pass
+
+
+class _Forked(NotPopen):
+    """The writer as a fork of this process."""
 
     def __init__(self) -> None:
         r_in, w_in = os.pipe()
@@ -409,20 +459,6 @@ class _Forked:
                 self.returncode = os.waitstatus_to_exitcode(status)
         return self.returncode
 
-    def wait(self, timeout: float | None = None) -> int:
-        deadline = None if timeout is None else time.monotonic() + timeout
-        while self.poll() is None:
-            if deadline is not None and time.monotonic() >= deadline:
-                raise subprocess.TimeoutExpired(f"log writer {self.pid}", timeout)
-            time.sleep(0.002)
-        return self.returncode  # type: ignore[return-value]
-
-    def kill(self) -> None:
-        if self.poll() is None:
-            try:
-                os.kill(self.pid, 9)
-            except ProcessLookupError:
-                pass
 
 
 def _read_all(f) -> bytes:
@@ -440,6 +476,15 @@ def _read_all(f) -> bytes:
 
 # ----------------------------------------------------------------------------------------------
 # The child
+
+
+def writer_imports() -> None:
+    """What a writer needs before it can open a log: rerun, its blueprint and our log."""
+    import numpy  # noqa: F401
+
+    from .stream import _rr
+    _rr()
+    import rerun.blueprint  # noqa: F401 - the layout needs it, at once when the log opens
 
 
 def _child() -> None:
@@ -488,12 +533,10 @@ def _child() -> None:
     log = None
     code = 0
     try:
-        # while the run's process builds the scenario: rerun, its blueprint and our log
+        writer_imports()   # while the run's process builds the scenario
         import numpy as np
 
-        from .stream import RunLog, _rr
-        _rr()
-        import rerun.blueprint  # noqa: F401 - the layout needs it, at once when the log opens
+        from .stream import RunLog
 
         while True:
             kind, payload = inbox.get()

@@ -1,0 +1,229 @@
+"""cosim.log.server: the resident log server whose spare writer, rerun imported, becomes the next
+``cosim run``'s writer. Real processes throughout: the server started as a user would (``cosim
+log-server start``, or left behind by a run), runs of the CLI in fresh processes, real .rrd files
+that Rerun's own tools read. Each test has a server of its own (``COSIM_LOG_SERVER_NAME``) and
+stops it; the rest of the suite runs with ``COSIM_LOG_SERVER=0`` (conftest)."""
+
+from __future__ import annotations
+
+import os
+import resource
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rerun")
+if not sys.platform.startswith("linux"):
+    pytest.skip("the log server runs on Linux (abstract Unix sockets)", allow_module_level=True)
+
+from cosim.log import read_scalars, server  # noqa: E402
+from cosim.log.process import LogProcess  # noqa: E402
+
+from test_log import LAYOUT, SIGNALS, chunks, column, expected  # noqa: E402
+from test_log_process import content, verify  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIO = ROOT / "scenarios" / "slotine_li_2link.toml"
+
+
+@pytest.fixture
+def env(monkeypatch: pytest.MonkeyPatch):
+    """The environment of runs that use a log server of this test's own; stopped at the end."""
+    name = f"test-{uuid.uuid4().hex[:12]}"
+    monkeypatch.setenv("COSIM_LOG_SERVER", "1")
+    monkeypatch.setenv("COSIM_LOG_SERVER_NAME", name)      # server.status() etc. in this process
+    e = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    yield e
+    server.stop()
+    deadline = time.monotonic() + 10
+    while server.status() is not None and time.monotonic() < deadline:
+        time.sleep(0.05)
+
+
+def cosim(*args: str, env: dict, cwd: Path | None = None, **kw) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "cosim.cli", *args], capture_output=True, text=True,
+                          env=env, cwd=cwd, timeout=180, **kw)
+
+
+def start(env: dict) -> dict:
+    p = cosim("log-server", "start", env=env)
+    assert p.returncode == 0, p.stderr
+    assert "spare writer ready" in p.stdout, p.stdout
+    st = server.status()
+    assert st is not None and st["spare"] == "ready"
+    return st
+
+
+def test_the_first_run_leaves_a_server_whose_writer_logs_the_next_run_as_its_own_fork_would(
+        tmp_path: Path, env: dict) -> None:
+    """No server: the run forks its writer and leaves a server at its exit. The next run, started
+    in another folder with a relative --out, gets the server's spare: its file lands in that
+    folder (the run's working folder reached the writer) and holds what the forked writer wrote."""
+    assert server.status() is None
+    first = cosim("run", str(SCENARIO), "--t-end", "0.5", "--out", str(tmp_path / "forked"), "-q", env=env)
+    assert first.returncode == 0, first.stderr
+    st = server.wait_ready(60.0)
+    assert st is not None and st["served"] == 0
+    work = tmp_path / "elsewhere"
+    work.mkdir()
+    second = cosim("run", str(SCENARIO), "--t-end", "0.5", "--out", "runs", "-q", env=env, cwd=work)
+    assert second.returncode == 0, second.stderr
+    assert server.status()["served"] == 1
+    forked, = (tmp_path / "forked").glob("*.rrd")
+    served, = (work / "runs").glob("*.rrd")
+    verify(served)
+    assert content(served) == content(forked)
+    for entity in ("/robot/q/1", "/controller/tau/2", "/controller/theta_hat/4"):
+        for a, b in zip(read_scalars(served, entity), read_scalars(forked, entity)):
+            assert a.size == 501
+            np.testing.assert_array_equal(a, b)
+    third = cosim("run", str(SCENARIO), "--t-end", "0.2", "--out", str(tmp_path / "third"), "-q", env=env)
+    assert third.returncode == 0 and server.wait_ready(60.0)["served"] == 2   # a new spare each time
+
+
+def _small_files() -> None:
+    resource.setrlimit(resource.RLIMIT_FSIZE, (1_000_000, 1_000_000))
+
+
+def test_the_served_writer_has_the_runs_limits_and_tells_its_failure_on_the_runs_stderr(
+        tmp_path: Path, env: dict) -> None:
+    """The run's file-size limit (1 MB; the default scenario's log is about 5 MB) reaches the
+    served writer, whose failure ends `cosim run` with exit 1 and the error line naming the .rrd,
+    and rerun's own line on the run's stderr, as with a forked writer (test_log_process)."""
+    start(env)
+    p = cosim("run", str(SCENARIO), "--out", str(tmp_path), "-q", env=env, preexec_fn=_small_files)
+    assert p.returncode == 1, p.stdout + p.stderr
+    assert server.status()["served"] == 1
+    f, = tmp_path.glob("*.rrd")
+    line = next(ln for ln in p.stderr.splitlines() if ln.startswith("error:"))
+    assert line.startswith(f"error: run log {f}: writing the file failed"), p.stderr
+    assert "File too large" in p.stderr and "Traceback" not in p.stderr
+
+
+DRIVER = """
+import os, signal, sys
+sys.path.insert(0, sys.argv[2])
+from test_log import LAYOUT, SIGNALS, expected
+from cosim.log import server
+from cosim.log.process import LogProcess
+proc, why = server.writer()
+assert why == "ok", why
+log = LogProcess.start(proc=proc).open(SIGNALS, layout=LAYOUT, path=sys.argv[1])
+t, data = expected(300)
+for a in range(0, 300, 100):
+    log.write(t[a:a + 100], data[a:a + 100])
+print(proc.pid, flush=True)
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_a_run_killed_midway_leaves_a_log_its_served_writer_closed(tmp_path: Path, env: dict) -> None:
+    start(env)
+    f = tmp_path / "killed.rrd"
+    e = dict(env, PYTHONPATH=os.pathsep.join([env["PYTHONPATH"], str(ROOT / "tests")]))
+    p = subprocess.run([sys.executable, "-c", DRIVER, str(f), str(ROOT / "tests")], capture_output=True,
+                       text=True, env=e, timeout=60)
+    assert p.returncode == -9, p.stderr
+    pid = int(p.stdout.split()[0])
+    deadline = time.monotonic() + 30
+    while server._running(pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    verify(f)
+    assert read_scalars(f, "/robot/q/1")[0].size == 300
+    texts = [x for c in chunks(f) if c.entity_path == "/events" for x in column(c, "TextLog:text")]
+    assert any("ended without closing the log" in str(x) for x in texts), texts
+
+
+def test_a_writer_handed_out_finishes_its_log_after_the_server_stopped(tmp_path: Path, env: dict) -> None:
+    """The server stopped (or killed) while its writer writes: the writer goes on, and the run
+    learns that it ended from the kernel rather than from the server."""
+    st = start(env)
+    proc, why = server.writer()
+    assert why == "ok" and proc.pid != st["pid"]
+    log = LogProcess.start(proc=proc).open(SIGNALS, layout=LAYOUT, path=tmp_path / "on.rrd")
+    t, data = expected(200)
+    log.write(t[:100], data[:100])
+    assert server.stop() == st["pid"]
+    log.write(t[100:], data[100:])
+    log.close()
+    assert log.error is None and proc.returncode == 0
+    verify(tmp_path / "on.rrd")
+    assert read_scalars(tmp_path / "on.rrd", "/robot/q/2")[0].size == 200
+
+
+def test_a_second_run_while_the_spare_is_taken_forks_its_own_writer(tmp_path: Path, env: dict) -> None:
+    start(env)
+    proc, why = server.writer()          # the spare, taken and held by this test
+    assert why == "ok"
+    assert server.writer() == (None, "busy")
+    p = cosim("run", str(SCENARIO), "--t-end", "0.2", "--out", str(tmp_path), "-q", env=env)
+    assert p.returncode == 0, p.stderr
+    verify(next(tmp_path.glob("*.rrd")))
+    assert server.status()["served"] == 1
+    log = LogProcess.start(proc=proc)
+    log.close()                          # never opened: the writer ends at the end of its input
+    assert proc.wait(10) == 0
+
+
+def test_a_server_whose_files_changed_or_of_another_checkout_ends_and_is_not_used(tmp_path: Path,
+                                                                                  env: dict) -> None:
+    """A spare whose imported files changed since is stale; a request from another interpreter or
+    checkout is answered stale, and the server ends (that run forks its writer and leaves a new
+    server)."""
+    f = tmp_path / "module.py"
+    f.write_text("x = 1\n")
+    spare = object.__new__(server._Spare)
+    st = f.stat()
+    spare.files = {str(f): (st.st_mtime_ns, st.st_size)}
+    assert not spare.stale()
+    f.write_text("x = 22\n")
+    assert spare.stale()
+    f.unlink()
+    assert spare.stale()
+
+    pid = start(env)["pid"]
+    r, w = os.pipe()
+    s, answer = server._request(("job", {"key": ("/another/python", "/another/checkout")}), fds=(r, w, 2))
+    os.close(r)
+    os.close(w)
+    s.close()
+    assert answer == ("stale",)
+    deadline = time.monotonic() + 10
+    while server._running(pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not server._running(pid) and server.status() is None
+
+
+def test_an_idle_server_ends_with_its_spare(env: dict) -> None:
+    env = dict(env, COSIM_LOG_SERVER_IDLE="1")
+    st = start(env)
+    time.sleep(1.5)
+    deadline = time.monotonic() + 10
+    while (server._running(st["pid"]) or server._running(st["spare_pid"])) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert server.status() is None
+    assert not server._running(st["pid"]) and not server._running(st["spare_pid"])
+
+
+def test_the_log_server_command(env: dict) -> None:
+    p = cosim("log-server", env=env)
+    assert p.returncode == 0 and p.stdout.strip() == "no log server is running"
+    p = cosim("log-server", "stop", env=env)
+    assert p.returncode == 0 and p.stdout.strip() == "no log server is running"
+    off = dict(env, COSIM_LOG_SERVER="0")
+    p = cosim("log-server", "start", env=off)
+    assert p.returncode == 2 and "the log server is off here (COSIM_LOG_SERVER=0" in p.stderr
+    assert "Traceback" not in p.stderr
+    st = start(env)
+    p = cosim("log-server", "status", env=env)
+    assert p.returncode == 0 and f"log server {st['pid']}: up" in p.stdout and "0 runs served" in p.stdout
+    assert str(ROOT) in p.stdout
+    p = cosim("log-server", "stop", env=env)
+    assert p.returncode == 0 and p.stdout.strip() == f"log server {st['pid']} stopped"
+    p = cosim("run", str(SCENARIO), "--t-end", "0.1", "--no-log", "-q", env=env)
+    assert p.returncode == 0 and server.status() is None     # a run without log leaves no server
