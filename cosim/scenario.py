@@ -252,10 +252,13 @@ def _load(path: Path, overrides: dict[str, Any] | None, t_end: float | None, ste
         ov["simulation.step"] = step
     data = apply_overrides(raw, ov, f)
     for k in ov:  # values given on the command line: checked as the file's are
-        keys, v = k.split("."), data
-        for key in keys:
+        v = data
+        for key in k.split("."):
+            if not isinstance(v, dict) or key not in v:
+                break   # replaced by a later override (a component's kind: block, then fmu)
             v = v[key]
-        limits.check_values(v, k, fail)
+        else:
+            limits.check_values(v, k, fail)
     _unknown(data, TOP_KEYS, f, "")
 
     meta = _table(data.get("scenario", {}), f, "scenario")

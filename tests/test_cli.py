@@ -90,6 +90,18 @@ def test_swap_robot_to_python_block_by_one_entry():
     assert np.abs(a["robot.q"] - b["robot.q"]).max() < 1e-9
 
 
+def test_a_later_override_of_a_components_kind_replaces_an_earlier_one(capsys):
+    """--set robot.block=X then --set robot.fmu=Y: the kinds replace each other, the last given
+    is the one (no KeyError traceback on the replaced one)."""
+    rc = main(["run", str(SCEN), "--t-end", "0.05", "--no-log", "-q",
+               "--set", "components.robot.block=slotine_li_2link", "--set", "components.robot.fmu=slotine_li_2link"])
+    assert rc == 0, capsys.readouterr().err
+    rc = main(["check", str(SCEN), "--set", "components.robot.fmu=slotine_li_2link",
+               "--set", "components.robot.block=slotine_li_2link"])
+    robot = next(ln.split() for ln in capsys.readouterr().out.splitlines() if ln.startswith("  robot "))
+    assert rc == 0 and robot[1] == "python"
+
+
 def test_fmi3_build_of_the_arm_runs_through_the_master():
     a = cosim.run(SCEN, t_end=1.0, log=False)
     b = cosim.run(SCEN, t_end=1.0, log=False, overrides={"components.robot.fmi_version": 3})

@@ -3,7 +3,8 @@ arm FMUs run), called through ctypes. No formula is written here.
 
 Static model ``friction = "static"`` (the default): F(dq) = F_v dq + g(dq) tanh(dq / eps_c), with the
 Stribeck curve g(v) = F_c + (F_s - F_c) exp(-(v / v_s)^2) (``F_s`` = ``F_c`` by default: plain
-Coulomb friction; ``eps_c = 0``: the exact sign). LuGre ``friction = "lugre"`` (Canudas de Wit et
+Coulomb friction, and ``F_s = 0`` reads as ``F_c``, as the arm FMUs read it, so that the same
+parameters fit the FMU and the block; ``eps_c = 0``: the exact sign). LuGre ``friction = "lugre"`` (Canudas de Wit et
 al., IEEE TAC 1995): a bristle state z per joint, dz/dt = dq - sigma0 |dq| z / g(dq),
 F = sigma0 z + sigma1 dz/dt + sigma2 dq, with ``sigma2`` the viscous coefficient (the same as
 ``F_v``: give one of them). friction.h states the dissipativity condition every LuGre set must meet.
@@ -83,6 +84,7 @@ class JointFriction:
         fv = _per_joint("sigma2" if p.sigma2 is not None else "F_v", viscous, n, F_v)
         fc = _per_joint("F_c", p.F_c, n, F_c)
         fs = _per_joint("F_s", p.F_s, n, fc)
+        fs = np.where(fs == 0.0, fc, fs)          # 0: F_c (the FMUs' reading)
         vs = _per_joint("v_s", p.v_s, n, V_S_DEFAULT)
         s0 = _per_joint("sigma0", p.sigma0, n, 0.0)
         s1 = _per_joint("sigma1", p.sigma1, n, 0.0)
@@ -154,11 +156,10 @@ def fmu_params(params: dict) -> dict:
     vectors = {k: np.atleast_1d(np.asarray(out[k], float)) for k in given if k != "eps_c"}
     n = max((v.size for v in vectors.values()), default=1)
     fc = _per_joint("F_c", vectors.get("F_c"), n, 0.0)
-    fs = _per_joint("F_s", vectors.get("F_s"), n, 0.0)
     lugre = model == MODELS["lugre"]
     JointFriction(n, FrictionParams(
         friction="lugre" if lugre else "static", F_v=vectors.get("F_v"), F_c=fc,
-        F_s=np.where(fs == 0.0, fc, fs), v_s=vectors.get("v_s"), eps_c=float(out.get("eps_c", 0.01)),
+        F_s=vectors.get("F_s"), v_s=vectors.get("v_s"), eps_c=float(out.get("eps_c", 0.01)),
         sigma0=vectors.get("sigma0", 0.0) if lugre else None,
         sigma1=vectors.get("sigma1", 0.0) if lugre else None))
     return out

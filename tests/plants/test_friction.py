@@ -9,6 +9,7 @@ scipy solution of the monolithic ODE in (q, dq, z), the two-link D and C of test
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -46,6 +47,23 @@ def test_static_friction_is_the_stribeck_formula_and_bounded():
         assert abs(f) <= F_s + F_v * abs(v) and f * v >= 0.0          # bounded, dissipative
     exact = JointFriction(1, FrictionParams(F_c=F_c, eps_c=0.0))     # eps_c = 0: the exact sign
     assert [exact.torque([v])[0] for v in (-0.3, 0.0, 1e-9)] == [-F_c, 0.0, F_c]
+
+
+def test_a_breakaway_level_of_zero_reads_as_coulomb_in_the_block_as_in_the_fmu(tmp_path):
+    """F_s = 0 is the arm FMUs' "F_s = F_c" (their model.toml): the block reads it so too, so that
+    one parameter set fits both, and an FMU with it is drawn through its block (it was refused:
+    "component 'robot' supplies no kinematics")."""
+    F_c = [2.0, 1.0]
+    zero = JointFriction(2, FrictionParams(F_v=0.4, F_c=F_c, F_s=[0.0, 0.0], v_s=0.05))
+    plain = JointFriction(2, FrictionParams(F_v=0.4, F_c=F_c, v_s=0.05))
+    for v in np.linspace(-0.5, 0.5, 41):
+        assert np.array_equal(zero.torque([v, -v]), plain.torque([v, -v]))
+    scen = Path(__file__).resolve().parents[2] / "scenarios" / "slotine_li_2link_friction.toml"
+    for kind in ("fmu", "block"):
+        assert main(["run", str(scen), "--t-end", "0.05", "--out", str(tmp_path / kind), "-q",
+                     "--set", f"components.robot.{kind}=slotine_li_2link",
+                     "--set", "components.robot.params.F_s=[0.0, 0.0]"]) == 0
+        assert len(list((tmp_path / kind).glob("*.rrd"))) == 1
 
 
 def test_lugre_steady_state_is_the_stribeck_curve():
