@@ -474,3 +474,18 @@ def test_styles_keep_every_side_of_every_pair_visible() -> None:
         assert style[f"/controller/tau/{i}"] == (color(i - 1, DESIRED_COLOR[3]), DESIRED_WIDTH)
         assert style[f"/joint/tau_link/{i}"][0] == color(i - 1)
     assert len({style[f"/joint/q_m/{i}"][0] for i in (1, 2)} | {style[f"/robot/q/{i}"][0] for i in (1, 2)}) == 4
+
+
+@pytest.mark.parametrize("extra, kind", [(0, "Horizontal"), (1, "Grid")])
+def test_the_lower_row_is_a_row_of_up_to_three_panels_and_two_columns_beyond(extra: int, kind: str) -> None:
+    """Error, effort and the declared panels sit in one row while their titles fit (three, about
+    280 px each in a 1400 px window); a fourth makes them two columns, each title readable."""
+    from cosim.log.layout import blueprint
+    from cosim.log.spec import plan
+
+    panels = LAYOUT.panels + [Panel(f"panel {i}", ["controller.V"]) for i in range(extra)]
+    lay = Layout(LAYOUT.tracks, LAYOUT.effort, LAYOUT.estimates, panels, None)
+    left = blueprint(plan(SIGNALS, lay), SIGNALS, lay).root_container.contents[0]
+    lower = left.contents[1]
+    assert type(lower).__name__ == kind and len(lower.contents) == 3 + extra
+    assert kind == "Horizontal" or lower.grid_columns == 2

@@ -97,9 +97,9 @@ def blueprint(plan: Plan, signals: Sequence[Signal], layout: Layout, *,
     if pairs:
         left.append(grid(pairs))
         shares.append(3)
-    if lower:
-        left.append(rrb.Horizontal(*lower) if pairs and len(lower) <= 4 else grid(lower))
-        shares.append(2)
+    if lower:   # in a row while their titles fit (about 280 px each at 1400 px), else two columns
+        left.append(rrb.Horizontal(*lower) if pairs and len(lower) <= 3 else grid(lower))
+        shares.append(2 if len(lower) <= 3 else 3)
     right: list[Any] = []
     rshares: list[float] = []
     if arm is not None:
