@@ -227,3 +227,16 @@ def test_the_log_server_command(env: dict) -> None:
     assert p.returncode == 0 and p.stdout.strip() == f"log server {st['pid']} stopped"
     p = cosim("run", str(SCENARIO), "--t-end", "0.1", "--no-log", "-q", env=env)
     assert p.returncode == 0 and server.status() is None     # a run without log leaves no server
+
+
+def test_a_run_tells_nothing_to_a_server_of_another_user(env: dict, monkeypatch: pytest.MonkeyPatch) -> None:
+    """An abstract socket name is anyone's to take: a run checks the server's user (SO_PEERCRED)
+    before it sends its pipes and environment. Here the run believes itself another user than the
+    server (which is this test's): it refuses the server and forks its own writer."""
+    start(env)
+    name, uid = server.address(), os.getuid()
+    with monkeypatch.context() as m:
+        m.setattr(server, "address", lambda: name)
+        m.setattr(server.os, "getuid", lambda: uid + 1)
+        assert server.writer() == (None, "none") and server.status() is None
+    assert server.status()["served"] == 0

@@ -13,7 +13,8 @@ runs) ``cosim run`` forks a writer of its own, as it would without a server: the
 only save time, never lose a log.
 
 One server per user, Python interpreter and checkout, on a Linux abstract socket (nothing is left
-on disk); only the same user may connect (``SO_PEERCRED``). It ends
+on disk). Both ends check that the other is the same user (``SO_PEERCRED``): a run tells nothing to
+a server of another user who took the name first (it then forks its own writer). It ends
 
 - after :data:`IDLE_S` seconds without a run (``COSIM_LOG_SERVER_IDLE``),
 - on ``cosim log-server stop``,
@@ -89,12 +90,19 @@ def _request(msg: tuple, fds: tuple[int, ...] = (), timeout: float = ANSWER_S):
     s.settimeout(timeout)
     try:
         s.connect(address())
+        if _peer_uid(s) != os.getuid():   # an abstract name anyone may bind: not ours, told nothing
+            raise ConnectionRefusedError
         socket.send_fds(s, [pickle.dumps(msg, protocol=5)], list(fds))
         answer = s.recv(1 << 16)
         return s, pickle.loads(answer)
     except (OSError, pickle.UnpicklingError, EOFError):
         s.close()
         return None, None
+
+
+def _peer_uid(s: socket.socket) -> int:
+    """The user of the process at the other end of a connected Unix socket (SO_PEERCRED)."""
+    return struct.unpack("3i", s.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i")))[1]
 
 
 def writer():
@@ -389,8 +397,7 @@ def _answer(conn: socket.socket, spare: _Spare | None, served: dict, count: int,
     """One request: (the spare now, 1 if a writer was handed out, whether to go on)."""
     fds: list[int] = []
     try:
-        creds = conn.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i"))
-        if struct.unpack("3i", creds)[1] != os.getuid():
+        if _peer_uid(conn) != os.getuid():
             conn.close()
             return spare, 0, True
         conn.settimeout(1.0)
