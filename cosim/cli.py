@@ -185,7 +185,7 @@ def cmd_log_server(a) -> int:
         print(f"log server {pid} stopped" if pid else "no log server is running")
         return EXIT_OK
     if a.action == "start":
-        if not server.enabled():
+        if not server.possible():
             print("error: the log server is off here (COSIM_LOG_SERVER=0, or not Linux)", file=sys.stderr)
             return EXIT_INPUT
         server.launch()
@@ -194,7 +194,7 @@ def cmd_log_server(a) -> int:
             return EXIT_RUN
     st = server.status()
     if st is None:
-        print("no log server is running" + ("" if server.enabled() else " (off: COSIM_LOG_SERVER=0, or not Linux)"))
+        print("no log server is running" + ("" if server.possible() else " (off: COSIM_LOG_SERVER=0, or not Linux)"))
         return EXIT_OK
     import time
     spare = {"ready": "ready", "starting": "starting (importing rerun)",
@@ -401,9 +401,9 @@ def parser() -> argparse.ArgumentParser:
 
     ls = sub.add_parser("log-server", help="the resident log writer that saves `cosim run` rerun's import",
                         description="The log server keeps a log writer that has imported rerun ready for the "
-                                    "next `cosim run` (0.6-1 s less per run). The first logged run starts it; it "
-                                    "ends after COSIM_LOG_SERVER_IDLE s (default 900) without a run. "
-                                    "COSIM_LOG_SERVER=0 turns it off.")
+                                    "next `cosim run` (0.2-0.3 s less per run). A logged run in a terminal starts "
+                                    "it (COSIM_LOG_SERVER=1: any run; 0: none); it ends after "
+                                    "COSIM_LOG_SERVER_IDLE s (default 900) without a run.")
     ls.add_argument("action", nargs="?", choices=("status", "start", "stop"), default="status",
                     help="status (default), start (and wait until its writer is ready), or stop")
     ls.set_defaults(func=cmd_log_server)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import resource
+import signal
 import subprocess
 import sys
 import time
@@ -37,12 +38,11 @@ def env(monkeypatch: pytest.MonkeyPatch):
     name = f"test-{uuid.uuid4().hex[:12]}"
     monkeypatch.setenv("COSIM_LOG_SERVER", "1")
     monkeypatch.setenv("COSIM_LOG_SERVER_NAME", name)      # server.status() etc. in this process
+    monkeypatch.setenv("COSIM_LOG_SERVER_IDLE", "120")      # a killed test leaves none for long
     e = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     yield e
     server.stop()
-    deadline = time.monotonic() + 10
-    while server.status() is not None and time.monotonic() < deadline:
-        time.sleep(0.05)
+    server_gone(server.status)
 
 
 def cosim(*args: str, env: dict, cwd: Path | None = None, **kw) -> subprocess.CompletedProcess[str]:
@@ -170,33 +170,108 @@ def test_a_second_run_while_the_spare_is_taken_forks_its_own_writer(tmp_path: Pa
     assert proc.wait(10) == 0
 
 
-def test_a_server_whose_files_changed_or_of_another_checkout_ends_and_is_not_used(tmp_path: Path,
-                                                                                  env: dict) -> None:
-    """A spare whose imported files changed since is stale; a request from another interpreter or
-    checkout is answered stale, and the server ends (that run forks its writer and leaves a new
-    server)."""
-    f = tmp_path / "module.py"
-    f.write_text("x = 1\n")
+def test_a_spare_whose_files_changed_since_is_stale(tmp_path: Path) -> None:
+    """The server's own files count as it read them (before the spare's fork), the spare's as it
+    read them."""
+    own, mine = tmp_path / "server.py", tmp_path / "module.py"
+    for f in (own, mine):
+        f.write_text("x = 1\n")
+    stamp = {str(f): [f.stat().st_mtime_ns, f.stat().st_size] for f in (own, mine)}
     spare = object.__new__(server._Spare)
-    st = f.stat()
-    spare.files = {str(f): (st.st_mtime_ns, st.st_size)}
+    spare.own, spare.files = {str(own): stamp[str(own)]}, None
     assert not spare.stale()
-    f.write_text("x = 22\n")
+    spare.ready({str(mine): stamp[str(mine)], str(own): [0, 0]})   # the server's stamp wins
+    assert spare.files[str(own)] == stamp[str(own)] and not spare.stale()
+    mine.write_text("x = 22\n")
     assert spare.stale()
-    f.unlink()
+    mine.unlink()
     assert spare.stale()
 
+
+def test_a_run_the_spare_cannot_become_forks_its_own_writer_and_the_server_goes_on(tmp_path: Path,
+                                                                                  env: dict) -> None:
+    """A request of another interpreter or checkout, a run niced below the server, a request the
+    server does not understand: each is refused (or dropped) and the server stays."""
     pid = start(env)["pid"]
+    here = os.open(".", os.O_PATH | os.O_DIRECTORY)
     r, w = os.pipe()
-    s, answer = server._request(("job", {"key": ("/another/python", "/another/checkout")}), fds=(r, w, 2))
-    os.close(r)
-    os.close(w)
+    job = {"key": ["/another/python", "/another/prefix", "/another/checkout"]}
+    s, answer = server._request("job", job, fds=(r, w, 2, here))
     s.close()
-    assert answer == ("stale",)
+    assert answer == ["unfit", "another interpreter or checkout"]
+    for bad in (("job",), ("job", 3), ("job", {"key": server._key(), **server._fit()}), ("what",)):
+        s, answer = server._request(*bad, fds=(r, w, 2, here))
+        assert s is None and answer is None, (bad, answer)          # dropped
+    for fd in (r, w, here):
+        os.close(fd)
+    assert server.status()["pid"] == pid and server.status()["spare"] == "ready"
+
+
+def test_a_run_niced_below_the_server_or_above_its_limits_is_unfit(tmp_path: Path, env: dict) -> None:
+    """A writer can raise its niceness and lower its limits, not the reverse: a server started
+    niced (nice -n 5) or limited (ulimit -f) cannot give a plain run its writer."""
+    for limit in (lambda: os.nice(5), lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 30, 1 << 30))):
+        p = cosim("log-server", "start", env=env, preexec_fn=limit)
+        assert p.returncode == 0, p.stderr
+        assert server.writer()[1] == "unfit"
+        q = cosim("run", str(SCENARIO), "--t-end", "0.1", "--out", str(tmp_path), "-q", env=env)
+        assert q.returncode == 0, q.stderr
+        assert server.status()["served"] == 0
+        server.stop()
+        server_gone(server.status)
+
+
+def server_gone(status) -> None:
     deadline = time.monotonic() + 10
-    while server._running(pid) and time.monotonic() < deadline:
+    while status() is not None and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert not server._running(pid) and server.status() is None
+    assert status() is None
+
+
+NICED = """
+import os, sys
+sys.path.insert(0, sys.argv[2])
+from test_log import LAYOUT, SIGNALS, expected
+from cosim.log import server
+from cosim.log.process import LogProcess
+os.nice(4)
+proc, why = server.writer()
+assert why == "ok", why
+log = LogProcess.start(proc=proc).open(SIGNALS, layout=LAYOUT, path=sys.argv[1])
+t, data = expected(50)
+log.write(t, data)
+task = f"/proc/{proc.pid}/task"
+nice = [int(open(f"{task}/{tid}/stat").read().rsplit(")", 1)[1].split()[16]) for tid in os.listdir(task)]
+log.close()
+print(sorted(set(nice)), log.error)
+"""
+
+
+def test_a_niced_run_gets_a_writer_niced_as_it_is_every_thread(tmp_path: Path, env: dict) -> None:
+    start(env)
+    e = dict(env, PYTHONPATH=os.pathsep.join([env["PYTHONPATH"], str(ROOT / "tests")]))
+    p = subprocess.run([sys.executable, "-c", NICED, str(tmp_path / "n.rrd"), str(ROOT / "tests")],
+                       capture_output=True, text=True, env=e, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split("]")[0] == "[4" and p.stdout.strip().endswith("None")   # rerun's threads too
+    verify(tmp_path / "n.rrd")
+
+
+def test_a_served_writer_killed_after_its_server_has_gone_is_a_failure_of_the_log(tmp_path: Path,
+                                                                                 env: dict) -> None:
+    """Its exit code is then unknown: the log counts as closed only if the writer said so."""
+    start(env)
+    proc, why = server.writer()
+    log = LogProcess.start(proc=proc).open(SIGNALS, layout=LAYOUT, path=tmp_path / "k.rrd")
+    t, data = expected(100)
+    log.write(t, data)
+    server.stop()
+    server_gone(server.status)
+    os.kill(proc.pid, signal.SIGSTOP)
+    os.kill(proc.pid, signal.SIGKILL)
+    log.close()
+    assert log.error is not None and "ended before it closed the file" in str(log.error)
+    assert str(tmp_path / "k.rrd") in str(log.error)
 
 
 def test_an_idle_server_ends_with_its_spare(env: dict) -> None:

@@ -314,6 +314,13 @@ class LogProcess:
             return
         if self.error is None and self._proc.returncode != 0:
             self.error = self._failure()
+        elif self.error is None and not self._told(b"closed"):   # (a served writer's code may be unknown)
+            self.error = self._failure("the log writer ended before it closed the file")
+
+    def _told(self, word: bytes) -> bool:
+        """Whether the child, which has ended, answered the line ``word``."""
+        self._answer += _read_all(self._proc.stdout)
+        return word in self._answer.split(b"\n")
 
     def _wait_closed(self) -> None:
         """The session's writer: wait for its ``closed`` (the file is complete), then make it
