@@ -240,10 +240,12 @@ assert why == "ok", why
 log = LogProcess.start(proc=proc).open(SIGNALS, layout=LAYOUT, path=sys.argv[1])
 t, data = expected(50)
 log.write(t, data)
+assert log._await(b"ready", 30, "open the log")   # the writer has taken the run's place by then
 task = f"/proc/{proc.pid}/task"
 nice = [int(open(f"{task}/{tid}/stat").read().rsplit(")", 1)[1].split()[16]) for tid in os.listdir(task)]
+names = [open(f"{task}/{t}/comm").read().strip() for t in os.listdir(task)]
 log.close()
-print(sorted(set(nice)), log.error)
+print(sorted(set(nice)), names, log.error)
 """
 
 
@@ -253,7 +255,8 @@ def test_a_niced_run_gets_a_writer_niced_as_it_is_every_thread(tmp_path: Path, e
     p = subprocess.run([sys.executable, "-c", NICED, str(tmp_path / "n.rrd"), str(ROOT / "tests")],
                        capture_output=True, text=True, env=e, timeout=60)
     assert p.returncode == 0, p.stderr
-    assert p.stdout.split("]")[0] == "[4" and p.stdout.strip().endswith("None")   # rerun's threads too
+    assert p.stdout.split("]")[0] == "[4" and "tokio-rt-worker" in p.stdout, p.stdout  # rerun's threads too
+    assert p.stdout.strip().endswith("None")
     verify(tmp_path / "n.rrd")
 
 

@@ -363,6 +363,7 @@ def _spare(ctl: socket.socket) -> None:
 def _take(job: dict, here: int) -> None:
     """This process as the run would have made its writer: folder, environment, umask, limits,
     affinity and niceness (the last two per thread: rerun's threads exist already)."""
+    import contextlib
     import resource
     os.fchdir(here)
     os.close(here)
@@ -371,13 +372,14 @@ def _take(job: dict, here: int) -> None:
     os.umask(job["umask"])
     for name, (soft, hard) in job["limits"].items():   # lower or equal: the server checked
         resource.setrlimit(getattr(resource, name), (soft, hard))
-    tids = [int(t) for t in os.listdir("/proc/self/task")]
-    for tid in tids:
-        try:
-            os.sched_setaffinity(tid, job["affinity"])
-            os.setpriority(os.PRIO_PROCESS, tid, job["nice"])
-        except (OSError, ProcessLookupError):   # a thread that has ended meanwhile
-            pass
+    done: set[int] = set()
+    while tids := {int(t) for t in os.listdir("/proc/self/task")} - done:   # until none is new: a
+        for tid in tids:                          # thread started meanwhile by one not yet set
+            with contextlib.suppress(OSError):    # (a thread that has ended meanwhile)
+                os.sched_setaffinity(tid, job["affinity"])
+            with contextlib.suppress(OSError):
+                os.setpriority(os.PRIO_PROCESS, tid, job["nice"])
+        done |= tids
 
 
 def _unfit(job: dict) -> str | None:
