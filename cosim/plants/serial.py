@@ -1,6 +1,6 @@
 """Any serial revolute arm as a Python block: the same plant as the ``serial_arm`` FMU.
 
-    D(q) q'' + C(q, q') q' + g(q) = tau + tau_ext - friction(q' [, z])   (eq. 17)
+    D(q) q'' + C(q, q') q' + g(q) = tau + tau_ext - tau_f,   tau_f = friction(q' [, z])   (eq. 17)
 
 (D(q) with the motors' reflected rotor inertias G^2 Jm on its diagonal when the robot has motors.)
 
@@ -49,10 +49,11 @@ class SerialArmPlant(PythonBlock):
     """A serial revolute arm of n joints, integrated with RK4 (module docstring).
 
     Ports, as the FMU: inputs ``tau`` and ``tau_ext`` (n, N.m; ``tau_ext`` is an external joint
-    disturbance torque, acting exactly like ``tau``); outputs ``q`` (rad), ``dq`` (rad/s) and
-    ``ddq`` (rad/s2), ``ddq`` being the acceleration at the current time with the inputs held over
-    the last step (a one-step-old measurement), so that no output depends on an input at the same
-    instant: no direct feedthrough.
+    disturbance torque, acting exactly like ``tau``); outputs ``q`` (rad), ``dq`` (rad/s),
+    ``ddq`` (rad/s2) and ``tau_f`` (N.m), ``ddq`` being the acceleration at the current time with
+    the inputs held over the last step (a one-step-old measurement) and ``tau_f`` the friction
+    torque in that ``ddq``, at the state alone (0 without friction), so that no output depends on
+    an input at the same instant: no direct feedthrough.
 
     Parameters (``None``: from the description): ``gravity`` (3, m/s^2, base frame; zeros switch
     gravity off) and the friction of :class:`~cosim.plants.friction.FrictionParams`: ``F_v`` and
@@ -63,7 +64,7 @@ class SerialArmPlant(PythonBlock):
     torque is held over it, as in the FMU.
     """
 
-    feedthrough = state_outputs("q", "dq", "ddq")
+    feedthrough = state_outputs("q", "dq", "ddq", "tau_f")
     state_ports = ("q", "dq")   # x = (q, dq): the state, read off the FMU's outputs by cosim.linearize
 
     @params_dataclass
@@ -106,7 +107,8 @@ class SerialArmPlant(PythonBlock):
         self.inputs = (Port("tau", n, "N.m", "joint torques"),
                        Port("tau_ext", n, "N.m", "external joint disturbance torques"))
         self.outputs = (Port("q", n, "rad", "joint angles"), Port("dq", n, "rad/s", "joint velocities"),
-                        Port("ddq", n, "rad/s2", "joint accelerations (one step old)"))
+                        Port("ddq", n, "rad/s2", "joint accelerations (one step old)"),
+                        Port("tau_f", n, "N.m", "joint friction torques at the current state"))
         self._bind_kernel()
 
     def _bind_kernel(self) -> None:
@@ -126,13 +128,15 @@ class SerialArmPlant(PythonBlock):
         """The joint friction torque at dq (and the LuGre bristle state z), friction.h's."""
         return self.joint_friction.torque(dq, None if z is None else np.array(z, float))
 
-    def acceleration(self, q, dq, tau, tau_ext, held=None) -> np.ndarray:
+    def acceleration(self, q, dq, tau, tau_ext, held=None, tau_f=None) -> np.ndarray:
         """ddq = D(q)^-1 (tau + tau_ext - C(q, dq) dq - g(q) - friction), the LuGre joints' torque
-        ``held`` (None: no LuGre joint)."""
+        ``held`` (None: no LuGre joint), or every joint's friction ``tau_f`` when given."""
         self._bq[:] = q
         self._bdq[:] = dq
         np.add(tau, tau_ext, out=self._bu)
-        if self._friction:
+        if tau_f is not None:
+            np.subtract(self._bu, tau_f, out=self._bu)
+        elif self._friction:
             self.joint_friction.net(self._bdq, self._held if held is None else held, self._bu,
                                     self._bu)
         if self._fd(*self._args) != 0:
@@ -177,10 +181,15 @@ class SerialArmPlant(PythonBlock):
         return np.concatenate([y, z])
 
     def output(self, t, x, u):
+        """q, dq, ddq and tau_f, the friction torque at this instant (friction_torque at h = 0, z
+        unchanged), subtracted as the FMU's model_outputs does, so that both agree to the bit."""
         n = self.n
         q, dq = x[:n], x[n:2 * n]
-        held = self.joint_friction.torque(dq, np.array(x[2 * n:]), 0.0) if self.joint_friction.lugre else None
-        return (q, dq, self.acceleration(q, dq, u[0], u[1], held))
+        if not self._friction:
+            tau_f = np.zeros(n)
+        else:
+            tau_f = self.joint_friction.torque(dq, np.array(x[2 * n:]) if self.joint_friction.lugre else None)
+        return (q, dq, self.acceleration(q, dq, u[0], u[1], tau_f=tau_f), tau_f)
 
     def energy(self, q, dq) -> float:
         """H = 1/2 dq^T D(q) dq + P(q) (eq. 27), with this block's gravity."""

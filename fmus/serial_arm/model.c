@@ -1,13 +1,14 @@
 /* Serial revolute arm of ARM_N joints (see README.md):
  *
- *     (D(q) + J_r) ddq = tau + tau_ext - C(q, dq) dq - g(q) - friction(dq [, z])
+ *     (D(q) + J_r) ddq = tau + tau_ext - C(q, dq) dq - g(q) - tau_f,   tau_f = friction(dq [, z])
  *
  * with J_r = diag(armature), the motors' rotor inertias reflected through their gears.
  * D by the composite-rigid-body algorithm and C dq + g by Newton-Euler with zero acceleration
  * (arm_dynamics.c, the same kernels cosim.robots runs), then a Cholesky solve; no allocation.
  * The state is the outputs q and dq themselves; RK4 with n_substeps substeps per communication
  * step, the inputs held over the step; the friction of fmus/common/friction.h (static joints at
- * each RK4 stage, LuGre joints advanced exactly and held over each substep). The kinematics come from robot_kinematics.h, generated
+ * each RK4 stage, LuGre joints advanced exactly and held over each substep; tau_f at the output
+ * instant is an output too). The kinematics come from robot_kinematics.h, generated
  * from the robot description by cosim/fmu_build; theta and gravity are parameters. */
 #include "cosim_model.h"
 
@@ -29,19 +30,26 @@ static void joint_friction(const ModelVars *v, friction_params fp[ARM_N]) {
                               VEC(v->sigma1)[i]);
 }
 
-/* ddq = (D + J_r)^-1 (tau + tau_ext - C dq - g - friction), the LuGre joints' torque held in `held`.
- * Returns 0, or -1 if D(q) is not positive definite (possible only for a theta that is no rigid
- * body). */
-static int acceleration(const ModelVars *v, const arm_model *arm, const friction_params *fp,
-                        const double *held, const double *q, const double *dq, double *ddq) {
-    const double *tau = VEC(v->tau), *tau_ext = VEC(v->tau_ext);
-    double u[ARM_N], th[N_theta + ARM_N]; /* theta, then J_r (the layout of ARM_ARMATURE) */
+/* ddq = (D + J_r)^-1 (u - C dq - g), u the net joint torque. Returns 0, or -1 if D(q) is not
+ * positive definite (possible only for a theta that is no rigid body). */
+static int dynamics(const ModelVars *v, const arm_model *arm, const double *q, const double *dq,
+                    const double *u, double *ddq) {
+    double th[N_theta + ARM_N]; /* theta, then J_r (the layout of ARM_ARMATURE) */
     int i;
     for (i = 0; i < N_theta; i++) th[i] = v->theta[i];
     for (i = 0; i < ARM_N; i++) th[N_theta + i] = VEC(v->armature)[i];
+    return arm_forward_dynamics(arm, th, ARM_GRAVITY | ARM_ARMATURE, q, dq, u, ddq);
+}
+
+/* ddq = (D + J_r)^-1 (tau + tau_ext - C dq - g - friction), the LuGre joints' torque held in `held`. */
+static int acceleration(const ModelVars *v, const arm_model *arm, const friction_params *fp,
+                        const double *held, const double *q, const double *dq, double *ddq) {
+    const double *tau = VEC(v->tau), *tau_ext = VEC(v->tau_ext);
+    double u[ARM_N];
+    int i;
     for (i = 0; i < ARM_N; i++) u[i] = tau[i] + tau_ext[i];
     friction_net(ARM_N, fp, dq, held, u, u);
-    return arm_forward_dynamics(arm, th, ARM_GRAVITY | ARM_ARMATURE, q, dq, u, ddq);
+    return dynamics(v, arm, q, dq, u, ddq);
 }
 
 /* x = (q, dq); dx/dt = (dq, ddq). */
@@ -52,19 +60,28 @@ static int derivative(const ModelVars *v, const arm_model *arm, const friction_p
     return acceleration(v, arm, fp, held, x, x + ARM_N, dx + ARM_N);
 }
 
-/* The LuGre joints' torque at the current state (for the ddq output), z unchanged. */
-static void held_now(const ModelVars *v, const friction_params *fp, double held[ARM_N]) {
-    double z[ARM_N];
+/* The outputs at the current state: tau_f, the friction torque at this instant (friction_torque
+ * at h = 0: static joints F(dq), LuGre joints sigma0 z + sigma1 dz/dt + F_v dq, z unchanged), and
+ * ddq = (D + J_r)^-1 (tau + tau_ext - C dq - g - tau_f), the numbers of acceleration() (tau_f is
+ * what friction_hold(h = 0) and friction_net give: no extra work). ddq may be a scratch array. */
+static int outputs_now(ModelVars *v, const arm_model *arm, const friction_params *fp,
+                       double *ddq) {
+    const double *tau = VEC(v->tau), *tau_ext = VEC(v->tau_ext), *dq = VEC(v->dq);
+    double *tau_f = VEC(v->tau_f), u[ARM_N];
     int i;
-    for (i = 0; i < ARM_N; i++) z[i] = VEC(v->z)[i];
-    friction_hold(ARM_N, fp, VEC(v->dq), z, 0.0, held);
+    for (i = 0; i < ARM_N; i++) {
+        double z = VEC(v->z)[i];
+        tau_f[i] = friction_torque(&fp[i], dq[i], &z, 0.0);
+        u[i] = tau[i] + tau_ext[i] - tau_f[i];
+    }
+    return dynamics(v, arm, VEC(v->q), dq, u, ddq);
 }
 
 CosimStatus model_initialize(Model *m) {
     ModelVars *v = &m->v;
     arm_model arm;
     friction_params fp[ARM_N];
-    double ddq[ARM_N], held[ARM_N];
+    double ddq[ARM_N];
     int i;
     if (v->n_substeps < 1)
         return cosim_log(m, COSIM_ERROR, "n_substeps = %d, must be >= 1", (int)v->n_substeps);
@@ -91,8 +108,7 @@ CosimStatus model_initialize(Model *m) {
         VEC(v->dq)[i] = VEC(v->dq0)[i];
         VEC(v->z)[i] = 0.0;
     }
-    held_now(v, fp, held);
-    if (acceleration(v, &arm, fp, held, VEC(v->q), VEC(v->dq), ddq) != 0)
+    if (outputs_now(v, &arm, fp, ddq) != 0)
         return cosim_log(m, COSIM_ERROR, "the inertia matrix D(q0) of the parameters theta is not "
                          "positive definite (theta is not a rigid body)");
     return COSIM_OK;
@@ -142,10 +158,8 @@ void model_outputs(Model *m) {
     ModelVars *v = &m->v;
     arm_model arm;
     friction_params fp[ARM_N];
-    double held[ARM_N];
     make_arm(v->gravity, &arm);
     joint_friction(v, fp);
-    held_now(v, fp, held);
     /* D(q) was positive definite at this state (checked by the step or the initialization) */
-    acceleration(v, &arm, fp, held, VEC(v->q), VEC(v->dq), VEC(v->ddq));
+    outputs_now(v, &arm, fp, VEC(v->ddq));
 }

@@ -1,5 +1,5 @@
 """Helpers of the plant tests: running an FMU through fmpy.simulate_fmu with any number of
-joints, whatever the FMI version."""
+joints, whatever the FMI version; a scenario's variants, each run once."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from pathlib import Path
 import fmpy
 import numpy as np
 
+import cosim
 from cosim.robots import shipped
 
 ROBOTS = shipped()            # slotine_li_2link, puma560, planar3 (and any added later)
@@ -95,3 +96,18 @@ def initialization_messages(path: Path, **params) -> tuple[bool, list[str]]:
         fmu.freeLibrary()
         shutil.rmtree(unzipdir, ignore_errors=True)
     return ok, messages
+
+
+def scenario_runs(scenario: Path, t_end: float, frictions: dict[str, dict], plants: dict[str, dict]):
+    """``get(friction, plant)``: ``scenario`` run for ``t_end`` s with the overrides of
+    ``frictions[friction]`` and ``plants[plant]``, no log, run once each (for a module fixture)."""
+    done = {}
+
+    def get(friction: str, plant: str):
+        if (friction, plant) not in done:
+            res = cosim.run(scenario, t_end=t_end, log=False,
+                            overrides={**frictions[friction], **plants[plant]})
+            assert res.status == "completed", res.message
+            done[friction, plant] = res
+        return done[friction, plant]
+    return get

@@ -18,7 +18,7 @@ import pytest
 
 import cosim
 from cosim.fmu_build import build
-from serial_helpers import input_table, start_values
+from serial_helpers import input_table, scenario_runs, start_values
 from tests.twolink_reference import A_TRUE, D_C
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
@@ -42,16 +42,7 @@ def stribeck(v):
 def runs(fmu_cache):
     """``runs(friction, plant)``: the friction scenario closed loop (T_END s), run once each. With
     LuGre on the FMU the arm is still drawn: its Python twin takes the FMU's friction code 1."""
-    done = {}
-
-    def get(friction: str, plant: str):
-        if (friction, plant) not in done:
-            ov = {**(LUGRE if friction == "lugre" else {}), **PLANTS[plant]}
-            res = cosim.run(FRICTION, t_end=T_END, log=False, overrides=ov)
-            assert res.status == "completed", res.message
-            done[friction, plant] = res
-        return done[friction, plant]
-    return get
+    return scenario_runs(FRICTION, T_END, {"static": {}, "lugre": LUGRE}, PLANTS)
 
 
 @pytest.mark.parametrize("friction", ["static", "lugre"])

@@ -45,7 +45,7 @@ def test_registered_with_the_ports_of_the_fmu():
     b = plant(robot="puma560")
     assert [(p.name, p.size, p.unit) for p in b.inputs] == [("tau", 6, "N.m"), ("tau_ext", 6, "N.m")]
     assert [(p.name, p.size, p.unit) for p in b.outputs] == [
-        ("q", 6, "rad"), ("dq", 6, "rad/s"), ("ddq", 6, "rad/s2")]
+        ("q", 6, "rad"), ("dq", 6, "rad/s"), ("ddq", 6, "rad/s2"), ("tau_f", 6, "N.m")]
     assert b.feedthrough_outputs == ()
 
 
@@ -59,7 +59,7 @@ def test_block_and_fmu_agree_through_the_master(serial_fmu, robot, fmi_version):
     ext = np.linspace(-0.05, 0.05, n)
     t, s = run_pair(serial_fmu(robot, fmi_version), {"robot": robot, "q0": list(q0), "dq0": list(dq0)},
                     {"q0": list(q0), "dq0": list(dq0)}, tau, ext)
-    for port in ("q", "dq", "ddq"):
+    for port in ("q", "dq", "ddq", "tau_f"):
         err = np.abs(s[f"f.{port}"] - s[f"p.{port}"]).max()
         scale = max(1.0, np.abs(s[f"p.{port}"]).max())
         assert err < 1e-9 * scale, (port, err)
@@ -73,6 +73,7 @@ def test_friction_and_gravity_parameters_match_the_fmu(serial_fmu):
                     [0.1, 0.0, -0.1], [0.0, 0.0, 0.0])
     assert np.abs(s["f.q"] - s["p.q"]).max() < 1e-9
     assert np.abs(s["f.dq"] - s["p.dq"]).max() < 1e-9
+    assert np.abs(s["f.tau_f"] - s["p.tau_f"]).max() < 1e-9 and np.abs(s["p.tau_f"]).max() > 0.1
 
 
 def test_the_block_alone_is_a_pure_function():
@@ -83,9 +84,10 @@ def test_the_block_alone_is_a_pure_function():
     ref = LagrangeReference(load("planar3").description)
     np.testing.assert_allclose(b.derivative(0.0, x0, u)[3:],
                                ref.forward_dynamics(x0[:3], x0[3:], u[0] + u[1]), atol=1e-12)
-    q, dq, ddq = b.output(0.0, x0, u)
+    q, dq, ddq, tau_f = b.output(0.0, x0, u)
     np.testing.assert_array_equal(q, x0[:3])
     np.testing.assert_allclose(ddq, b.derivative(0.0, x0, u)[3:], rtol=0, atol=0)
+    np.testing.assert_array_equal(tau_f, np.zeros(3))      # planar3 has no friction
 
 
 def test_true_parameters_are_those_the_controller_model_estimates():

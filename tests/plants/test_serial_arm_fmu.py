@@ -79,15 +79,16 @@ def test_variables_and_defaults_come_from_the_description(serial_fmu, fmi_versio
     if fmi_version == 2:
         theta = [float(v[f"theta[{i}]"].start) for i in range(1, 10 * n + 1)]
         gravity = [float(v[f"gravity[{i}]"].start) for i in (1, 2, 3)]
-        for name in ("tau", "tau_ext", "q", "dq", "ddq", "q0", "dq0", "F_v", "F_c"):
+        for name in ("tau", "tau_ext", "q", "dq", "ddq", "tau_f", "q0", "dq0", "F_v", "F_c"):
             assert [f"{name}[{i}]" in v for i in range(1, n + 1)] == [True] * n
             assert f"{name}[{n + 1}]" not in v
         assert v["tau_ext[1]"].causality == "input" and float(v["tau_ext[1]"].start) == 0.0
         assert v["theta[1]"].valueReference == 1000 and v["q[1]"].valueReference == 3000
+        assert v["tau_f[1]"].valueReference == 3300 and v["tau_f[1]"].causality == "output"
     else:
         theta = [float(x) for x in str(v["theta"].start).split()]
         gravity = [float(x) for x in str(v["gravity"].start).split()]
-        for name in ("tau", "tau_ext", "q", "dq", "ddq", "q0", "dq0", "F_v", "F_c"):
+        for name in ("tau", "tau_ext", "q", "dq", "ddq", "tau_f", "q0", "dq0", "F_v", "F_c"):
             assert int(v[name].dimensions[0].start) == n
     np.testing.assert_array_equal(theta, desc.parameters())
     np.testing.assert_array_equal(gravity, [0.0, 0.0, -9.81])
