@@ -188,7 +188,8 @@ class SerialArmPlant(PythonBlock):
         if not self._friction:
             tau_f = np.zeros(n)
         else:
-            tau_f = self.joint_friction.torque(dq, np.array(x[2 * n:]) if self.joint_friction.lugre else None)
+            z = np.array(x[2 * n:]) if self.joint_friction.lugre else None    # a copy: h = 0 keeps it
+            tau_f = self.joint_friction.torque(dq, z)
         return (q, dq, self.acceleration(q, dq, u[0], u[1], tau_f=tau_f), tau_f)
 
     def energy(self, q, dq) -> float:

@@ -98,7 +98,8 @@ def initialization_messages(path: Path, **params) -> tuple[bool, list[str]]:
     return ok, messages
 
 
-def scenario_runs(scenario: Path, t_end: float, frictions: dict[str, dict], plants: dict[str, dict]):
+def scenario_runs(scenario: Path, t_end: float, frictions: dict[str, dict],
+                  plants: dict[str, dict]):
     """``get(friction, plant)``: ``scenario`` run for ``t_end`` s with the overrides of
     ``frictions[friction]`` and ``plants[plant]``, no log, run once each (for a module fixture)."""
     done = {}

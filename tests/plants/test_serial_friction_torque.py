@@ -98,7 +98,8 @@ def lugre_open_loop(request, fmu_cache):
     t = np.arange(0.0, T + h / 2, h)
     tau = np.column_stack([3.0 * np.sin(2 * np.pi * t), 1.5 * np.cos(3 * np.pi * t),
                            0.5 * np.sin(5 * np.pi * t)])
-    names = ["dq", "tau_f", "z"] if v == 3 else [f"{n}[{i}]" for n in ("dq", "tau_f", "z") for i in (1, 2, 3)]
+    names = (["dq", "tau_f", "z"] if v == 3 else
+             [f"{n}[{i}]" for n in ("dq", "tau_f", "z") for i in (1, 2, 3)])
     r = fmpy.simulate_fmu(str(path), stop_time=T, step_size=h, output_interval=h, output=names,
                           input=input_table(v, t, tau=tau, tau_ext=np.zeros_like(tau)),
                           start_values=start_values(v, **P3))
@@ -110,7 +111,8 @@ def test_lugre_friction_torque_is_the_model_at_the_bristle_state(lugre_open_loop
     """tau_f = sigma0 z + sigma1 dz/dt + sigma2 dq, dz/dt = dq - sigma0 |dq| z / g(dq) at every
     output instant, the first (initialisation: z = 0, tau_f = (sigma1 + sigma2) dq0) included."""
     dq, tau_f, z = lugre_open_loop
-    s0, s1, fv, fc, fs, vs = (np.array(P3[k]) for k in ("sigma0", "sigma1", "F_v", "F_c", "F_s", "v_s"))
+    s0, s1, fv, fc, fs, vs = (np.array(P3[k], float)
+                              for k in ("sigma0", "sigma1", "F_v", "F_c", "F_s", "v_s"))
     g = fc + (fs - fc) * np.exp(-(dq / vs) ** 2)
     dz = dq - s0 * np.abs(dq) * z / g
     np.testing.assert_allclose(tau_f, s0 * z + s1 * dz + fv * dq, rtol=1e-10, atol=1e-10)
