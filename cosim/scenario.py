@@ -434,7 +434,7 @@ def _component(name: str, where: str, tbl: Any, path: Path, f: str) -> Component
         # the project's arm FMUs run fmus/common/friction.h: check it here, as the blocks do
         from .plants.friction import fmu_params
         try:
-            params = fmu_params(params)
+            params = fmu_params(params, robot)
         except ValueError as exc:
             field, _, msg = str(exc).partition(": ")
             raise _err(msg, f, f"{where}.params.{field}") from None

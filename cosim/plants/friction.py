@@ -138,12 +138,12 @@ class JointFriction:
         return out
 
 
-def fmu_params(params: dict) -> dict:
+def fmu_params(params: dict, robot: str | None = None) -> dict:
     """The friction fields of a project arm FMU's ``params`` (slotine_li_2link, serial_arm),
     checked as the FMU will check them, with ``friction = "static" | "lugre"`` turned into the
     FMU's integer (so that a scenario writes it as for the blocks). Raises ValueError "FIELD:
-    problem". Unset fields take the FMU's defaults (a description's F_v, F_c are >= 0 and are
-    checked by the FMU itself)."""
+    problem". Unset fields take the FMU's defaults: 0, or for an FMU generated per ``robot``
+    (serial_arm) its description's F_v and F_c, as the block of the same arm takes them."""
     out = dict(params)
     model = out.get("friction", 0)
     if isinstance(model, str) and model in MODELS:
@@ -155,10 +155,15 @@ def fmu_params(params: dict) -> dict:
         return out
     vectors = {k: np.atleast_1d(np.asarray(out[k], float)) for k in given if k != "eps_c"}
     n = max((v.size for v in vectors.values()), default=1)
-    fc = _per_joint("F_c", vectors.get("F_c"), n, 0.0)
+    F_v = F_c = 0.0
+    if robot is not None:
+        from ..robots import load
+        links = load(robot).description.links
+        n, F_v, F_c = len(links), [lk.viscous for lk in links], [lk.coulomb for lk in links]
+    fc = _per_joint("F_c", vectors.get("F_c"), n, F_c)
     lugre = model == MODELS["lugre"]
     JointFriction(n, FrictionParams(
-        friction="lugre" if lugre else "static", F_v=vectors.get("F_v"), F_c=fc,
+        friction="lugre" if lugre else "static", F_v=vectors.get("F_v", F_v), F_c=fc,
         F_s=vectors.get("F_s"), v_s=vectors.get("v_s"), eps_c=float(out.get("eps_c", 0.01)),
         sigma0=vectors.get("sigma0", 0.0) if lugre else None,
         sigma1=vectors.get("sigma1", 0.0) if lugre else None))

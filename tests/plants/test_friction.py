@@ -267,3 +267,17 @@ def test_serial_arm_fmu_runs_the_same_lugre_as_its_block(serial_fmu):
         x = block.update(0.0, x, (tau, np.zeros(2)), H)
     np.testing.assert_allclose(x[:4], y[-1, 1:5], rtol=0, atol=1e-10)
     assert abs(x[2]) > 1e-3          # joint 1 moved: the comparison is not of a resting arm
+
+
+def test_a_serial_arm_fmus_friction_is_checked_with_its_descriptions_defaults(capsys):
+    """The check before the build takes F_v, F_c from the robot description, as the block and the
+    FMU do: LuGre on the Puma with motors (F_c from its motors) is accepted; the rigid Puma has no
+    Coulomb level, so LuGre is refused there, naming the field; a vector of the wrong size names
+    the joint count."""
+    scenarios = Path(__file__).resolve().parents[2] / "scenarios"
+    lugre = ["--set", "components.robot.params.friction=lugre", "--set", "components.robot.params.sigma0=[1e4, 1e4, 1e4, 1e4, 1e4, 1e4]"]
+    assert main(["check", str(scenarios / "puma560_motors.toml"), *lugre]) == 0
+    assert main(["check", str(scenarios / "computed_torque_puma560.toml"), *lugre]) == 2
+    assert "components.robot.params.F_c: joint 1: LuGre needs a Coulomb level > 0" in capsys.readouterr().err
+    assert main(["check", str(scenarios / "puma560_motors.toml"), "--set", "components.robot.params.F_c=[1, 1]"]) == 2
+    assert "F_c: must have 6 entries (one per joint), got 2" in capsys.readouterr().err
