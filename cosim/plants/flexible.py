@@ -70,6 +70,30 @@ class FlexibleJointDamping(PythonBlock):
     def output(self, t, x, u):
         return (u[0] + self._K_fj * (u[1] - u[2]),)
 
+    def start(self, t0):
+        super().start(t0)
+        self.__dict__.pop("io", None)
+        if self.comm_step is not None and self._K_fj.size == 2:   # run by a master
+            self.io = self._io_two_joints()
+
+    def _io_two_joints(self):
+        """io() of two joints in Python floats: eq. 118 runs at the plant rate (10 kHz in
+        scenarios/slotine_li_2link_flexible.toml), where the three numpy operations of ``output``
+        on arrays of two cost about 14,000 instructions a step (callgrind) and this about 8,000.
+        The same IEEE operations in the same order as ``output``, so the same bits."""
+        vals, get_u, out = self._vals, self._get_u, self._out_slots[0]
+        k0, k1 = self._K_fj.tolist()
+        array = np.array
+        me = self
+
+        def io(t):
+            me.u = u = get_u(vals)
+            r0, r1 = u[0].tolist()
+            v0, v1 = u[1].tolist()
+            m0, m1 = u[2].tolist()
+            vals[out] = array([r0 + k0 * (v0 - m0), r1 + k1 * (v1 - m1)])
+        return io
+
 
 def _expm2(w2: float, a: float, h: float) -> np.ndarray:
     """exp(A h) for A = [[0, 1], [-w2, -2 a]], as fmus/flexible_joint/model.c (expm2): with the

@@ -67,7 +67,12 @@ struct Model {
      * function pointer types) and environment, used only by the FMI layer. */
     void (*fmi_logger)(void);
     void *fmi_env;
-    bool inputs_changed;  /* since the last model_outputs; used only with MODEL_HAS_FEEDTHROUGH */
+    bool inputs_changed;  /* an input, or a tunable parameter, set since the last model_outputs;
+                           * used only with MODEL_HAS_FEEDTHROUGH */
+    /* What a model keeps besides ModelVars that is no part of its state (a cache of values
+     * derived from parameters): allocated by model.c, freed with the instance, not copied into
+     * an FMU state, so it must stay valid for any ModelVars a state restores. NULL at first. */
+    void *model_cache;
 };
 
 /* Log a printf-style message. Errors and warnings always reach the importer; OK-level messages only

@@ -53,6 +53,7 @@ Model *cosim_new(const char *instance_name, CosimLogger log, void (*fmi_logger)(
 
 void cosim_free(Model *m) {
     if (!m) return;
+    free(m->model_cache);
     free(m->instance_name);
     free(m);
 }
@@ -190,7 +191,8 @@ CosimStatus cosim_access(Model *m, const char *fn, VarType type, bool write, boo
         char *value = (char *)values + pos * width;
         if (write) {
             memcpy(field, value, n * width);
-            if (v->causality == CAUS_INPUT) m->inputs_changed = true;
+            /* a tunable parameter set between steps changes the feedthrough outputs too */
+            if (v->causality == CAUS_INPUT || v->causality == CAUS_PARAMETER) m->inputs_changed = true;
         } else {
             memcpy(value, field, n * width);
         }

@@ -10,6 +10,7 @@
 #include "cosim_model.h"
 
 #include <math.h>
+#include <stdlib.h>
 
 /* n joints; a variable of size 1 is a scalar field of ModelVars, so elements are addressed through
  * AT(x, k) for every n. */
@@ -55,13 +56,52 @@ static int in_range(double x, int strict) {
     return isfinite(x) && (strict ? x > 0.0 : x >= 0.0);
 }
 
+/* K, J, B, d of joint k out of range: the error (at initialization, or at the first step after a
+ * tunable parameter was set between steps) */
+static CosimStatus check_joint(Model *m, int k, double K, double J, double B, double d) {
+    if (in_range(K, 1) && in_range(J, 1) && in_range(B, 0) && in_range(d, 0)) return COSIM_OK;
+    return cosim_log(m, COSIM_ERROR, "joint %d: K = %g, J = %g, B = %g, d = %g; expected K > 0 "
+                     "(N.m/rad), J > 0, B >= 0 and d >= 0, finite", k + 1, K, J, B, d);
+}
+
+/* exp(A h) of a joint depends only on its K, J, B, d and on h, constant in a run unless a tunable
+ * parameter is set between steps: it is kept per instance (m->model_cache) with the values it was
+ * computed from, and computed again at a step whose values differ from those (exact
+ * comparison: a kept matrix is the one the current values give, to the bit). So every way the
+ * values change is seen at the next step: fmi2SetReal/fmi3SetFloat64 of K, J, B or d, an FMU
+ * state restored (which holds the parameters), a reset, another step size. */
+typedef struct {
+    double K, J, B, d, h;   /* the values E is for; NaN before the first step */
+    double E[4];
+} StepMatrix;
+
+static const double *step_matrix(Model *m, int k, double K, double J, double B, double d,
+                                 double h, CosimStatus *status) {
+    StepMatrix *c = m->model_cache;
+    if (!c) {
+        if (!(c = m->model_cache = malloc(NJ * sizeof *c))) {
+            *status = cosim_log(m, COSIM_ERROR, "out of memory");
+            return NULL;
+        }
+        for (int i = 0; i < NJ; i++) c[i].K = NAN;
+    }
+    c += k;
+    if (c->K != K || c->J != J || c->B != B || c->d != d || c->h != h) {
+        if ((*status = check_joint(m, k, K, J, B, d)) != COSIM_OK) {
+            c->K = NAN;
+            return NULL;
+        }
+        expm2(K / J, 0.5 * (B + d) / J, h, c->E);
+        c->K = K, c->J = J, c->B = B, c->d = d, c->h = h;
+    }
+    return c->E;
+}
+
 CosimStatus model_initialize(Model *m) {
     ModelVars *v = &m->v;
     for (int k = 0; k < NJ; k++) {
-        const double K = AT(v->K, k), J = AT(v->J, k), B = AT(v->B, k), d = AT(v->d, k);
-        if (!in_range(K, 1) || !in_range(J, 1) || !in_range(B, 0) || !in_range(d, 0))
-            return cosim_log(m, COSIM_ERROR, "joint %d: K = %g, J = %g, B = %g, d = %g; expected "
-                             "K > 0 (N.m/rad), J > 0, B >= 0 and d >= 0, finite", k + 1, K, J, B, d);
+        if (check_joint(m, k, AT(v->K, k), AT(v->J, k), AT(v->B, k), AT(v->d, k)) != COSIM_OK)
+            return COSIM_ERROR;
         if (!isfinite(AT(v->q_m0, k)) || !isfinite(AT(v->dq_m0, k)))
             return cosim_log(m, COSIM_ERROR, "joint %d: q_m0 = %g, dq_m0 = %g; expected finite "
                              "values", k + 1, AT(v->q_m0, k), AT(v->dq_m0, k));
@@ -74,9 +114,10 @@ CosimStatus model_initialize(Model *m) {
 CosimStatus model_step(Model *m, double t, double h) {
     ModelVars *v = &m->v;
     for (int k = 0; k < NJ; k++) {
-        const double K = AT(v->K, k), J = AT(v->J, k), d = AT(v->d, k);
-        double E[4];
-        expm2(K / J, 0.5 * (AT(v->B, k) + d) / J, h, E);
+        const double K = AT(v->K, k), d = AT(v->d, k);
+        CosimStatus status = COSIM_OK;
+        const double *E = step_matrix(m, k, K, AT(v->J, k), AT(v->B, k), d, h, &status);
+        if (!E) return status;
         const double z_inf = AT(v->q, k) + (AT(v->tau, k) + d * AT(v->dq, k)) / K;
         const double z = AT(v->q_m, k) - z_inf, w = AT(v->dq_m, k);
         const double q_m = z_inf + E[0] * z + E[1] * w, dq_m = E[2] * z + E[3] * w;

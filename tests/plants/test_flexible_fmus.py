@@ -216,3 +216,64 @@ def test_state_get_set_and_serialize_roll_back(joint_fmus, fmi_version):
         np.testing.assert_allclose(m.get("tau_link"), K * (m.get("q_m") - 1.0), rtol=1e-12)
     finally:
         m.close()
+
+
+def exact_steps(x, params, tau, q, dq, h, steps):
+    """(q_m, dq_m) after each of ``steps`` steps of h of eq. 117 with tau, q, dq held: per joint
+    the affine system x' = A x + b written as one 3 x 3 matrix exponential (scipy's expm)."""
+    from scipy.linalg import expm
+    K, J, B, d = params
+    out = []
+    for _ in range(steps):
+        nxt = np.empty_like(x)
+        for k in range(2):
+            M = np.array([[0.0, 1.0, 0.0],
+                          [-K[k] / J[k], -(B[k] + d[k]) / J[k], (tau[k] + K[k] * q[k] + d[k] * dq[k]) / J[k]],
+                          [0.0, 0.0, 0.0]])
+            nxt[[k, k + 2]] = (expm(M * h) @ [x[k], x[k + 2], 1.0])[:2]
+        x = nxt
+        out.append(x)
+    return np.array(out)
+
+
+@VERSIONS
+def test_tunable_parameters_set_between_steps_apply_from_the_next_step(joint_fmus, fmi_version):
+    """K, J, B, d are tunable: set between steps (fmi2SetReal / fmi3SetFloat64) the next steps are
+    the exact solution with the new values, also at a new step size, and tau_link follows at once;
+    an FMU state restored brings the old values back, and their steps; a bad value stops the
+    step, naming the joint."""
+    tau, q, dq = [2.0, -1.0], [0.01, 0.02], [0.1, -0.3]
+    old = ([1e4, 1e4], [0.134, 0.134], [1.0, 1.0], [0.0, 0.0])       # the defaults
+    new = ([2e4, 5e3], [0.2, 0.134], [1.0, 3.0], [0.0, 5.0])
+    m = Instance(joint_fmus[fmi_version], fmi_version)
+    get, put = ((m.fmu.getFMUstate, m.fmu.setFMUstate) if fmi_version == 2 else
+                (m.fmu.getFMUState, m.fmu.setFMUState))
+    try:
+        for _ in range(20):
+            x0 = m.step(tau, q, dq)[:4]
+        state, t = get(), m.t
+        kept = np.array([m.step(tau, q, dq) for _ in range(10)])
+        np.testing.assert_allclose(kept[:, :4], exact_steps(x0, old, tau, q, dq, 1e-3, 10),
+                                   rtol=1e-9, atol=1e-13)
+        put(state)
+        m.t = t
+        for name, value in zip("KJBd", new):
+            m.set(name, value)
+        K, d = np.array(new[0]), np.array(new[3])
+        np.testing.assert_allclose(m.get("tau_link"), K * (x0[:2] - q) + d * (x0[2:] - dq), rtol=1e-12)
+        got = np.array([m.step(tau, q, dq) for _ in range(10)])
+        want = exact_steps(x0, new, tau, q, dq, 1e-3, 10)
+        np.testing.assert_allclose(got[:, :4], want, rtol=1e-9, atol=1e-13)
+        assert np.abs(want - kept[:, :4]).max() > 1e-3 * np.abs(want).max()   # the change shows
+        x1 = got[-1, :4]
+        finer = np.array([m.step(tau, q, dq, h=2.5e-4) for _ in range(4)])   # another step size
+        np.testing.assert_allclose(finer[:, :4], exact_steps(x1, new, tau, q, dq, 2.5e-4, 4),
+                                   rtol=1e-9, atol=1e-13)
+        put(state)                  # the state holds the parameters: the old ones, and their steps
+        m.t = t
+        np.testing.assert_array_equal([m.step(tau, q, dq) for _ in range(10)], kept)
+        m.set("K", [1e4, -1.0])
+        with pytest.raises(Exception, match="DoStep"):
+            m.step(tau, q, dq)
+    finally:
+        m.close()

@@ -189,6 +189,18 @@ def test_fj_damping_is_eq_118_and_refuses_a_gain_that_pumps_energy():
             P(K_fj=np.array(bad))
 
 
+def test_fj_damping_in_a_run_gives_the_bits_of_eq_118():
+    """The block's per-step path (two joints: Python floats, not numpy) gives, at every recorded
+    step of the split, exactly tau_r + K_fj (dq - dq_m) of the recorded inputs (numpy here)."""
+    k_fj = np.array([51.25, 37.5])
+    res = cosim.run(SPLIT, t_end=0.05, log=False, overrides={
+        "logging.every": 1, "components.damping.params.K_fj": k_fj.tolist()})
+    assert res.status == "completed", res.message
+    tau = res["controller.tau"] + k_fj * (res["robot.dq"] - res["joint.dq_m"])
+    assert np.abs(res["joint.dq_m"]).max() > 0 and np.abs(res["robot.dq"]).max() > 0
+    np.testing.assert_array_equal(res["damping.tau"], tau)
+
+
 def test_the_reduced_model_is_d_plus_j_and_b():
     """theta_A's regressor against the two-link D, C of tests/twolink_reference.py plus J, B."""
     from cosim.robots.catalog import dynamics_model
