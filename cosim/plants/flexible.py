@@ -156,6 +156,7 @@ class FlexibleJoint(PythonBlock):
                                  + ("> 0" if k in positive else ">= 0"))
             setattr(self, k, v)
         self.n = n
+        self._step_matrices: dict[float, list[np.ndarray]] = {}   # h -> exp(A h) per joint
         self.inputs = (Port("tau", n, "N.m", "motor torque (link side)"),
                        Port("q", n, "rad", "link angle"), Port("dq", n, "rad/s", "link velocity"))
         self.outputs = (Port("tau_link", n, "N.m", "spring torque on the link"),
@@ -173,12 +174,17 @@ class FlexibleJoint(PythonBlock):
         return np.concatenate([dq_m, (u[0] - self.B * dq_m - tau_link) / self.J])
 
     def update(self, t, x, u, h):
-        """The FMU's step: x(t + h) = x_inf + exp(A h) (x(t) - x_inf) per joint."""
+        """The FMU's step: x(t + h) = x_inf + exp(A h) (x(t) - x_inf) per joint (exp(A h) kept
+        per step size, as the FMU keeps it: the parameters are fixed)."""
         n = self.n
         out = np.empty(2 * n)
+        Es = self._step_matrices.get(h)
+        if Es is None:
+            Es = self._step_matrices[h] = [
+                _expm2(self.K[k] / self.J[k], 0.5 * (self.B[k] + self.d[k]) / self.J[k], h)
+                for k in range(n)]
         for k in range(n):
-            K, J, d = self.K[k], self.J[k], self.d[k]
-            E = _expm2(K / J, 0.5 * (self.B[k] + d) / J, h)
+            K, d, E = self.K[k], self.d[k], Es[k]
             z_inf = u[1][k] + (u[0][k] + d * u[2][k]) / K
             z, w = x[k] - z_inf, x[n + k]
             out[k] = z_inf + E[0, 0] * z + E[0, 1] * w
