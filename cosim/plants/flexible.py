@@ -72,9 +72,10 @@ class FlexibleJointDamping(PythonBlock):
 
     def start(self, t0):
         super().start(t0)
-        self.__dict__.pop("io", None)
-        if self.comm_step is not None and self._K_fj.size == 2:   # run by a master
-            self.io = self._io_two_joints()
+        # set either way, not popped from __dict__ (which in CPython 3.11+ turns the instance's
+        # attributes into a plain dict: every attribute access of the block slower)
+        two = self.comm_step is not None and self._K_fj.size == 2   # run by a master
+        self.io = self._io_two_joints() if two else super().io
 
     def _io_two_joints(self):
         """io() of two joints in Python floats: eq. 118 runs at the plant rate (10 kHz in
