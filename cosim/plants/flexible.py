@@ -70,6 +70,31 @@ class FlexibleJointDamping(PythonBlock):
     def output(self, t, x, u):
         return (u[0] + self._K_fj * (u[1] - u[2]),)
 
+    def start(self, t0):
+        super().start(t0)
+        # set either way, not popped from __dict__ (which in CPython 3.11+ turns the instance's
+        # attributes into a plain dict: every attribute access of the block slower)
+        two = self.comm_step is not None and self._K_fj.size == 2   # run by a master
+        self.io = self._io_two_joints() if two else super().io
+
+    def _io_two_joints(self):
+        """io() of two joints in Python floats: eq. 118 runs at the plant rate (10 kHz in
+        scenarios/slotine_li_2link_flexible.toml), where the three numpy operations of ``output``
+        on arrays of two cost about 14,000 instructions a step (callgrind) and this about 8,000.
+        The same IEEE operations in the same order as ``output``, so the same bits."""
+        vals, get_u, out = self._vals, self._get_u, self._out_slots[0]
+        k0, k1 = self._K_fj.tolist()
+        array = np.array
+        me = self
+
+        def io(t):
+            me.u = u = get_u(vals)
+            r0, r1 = u[0].tolist()
+            v0, v1 = u[1].tolist()
+            m0, m1 = u[2].tolist()
+            vals[out] = array([r0 + k0 * (v0 - m0), r1 + k1 * (v1 - m1)])
+        return io
+
 
 def _expm2(w2: float, a: float, h: float) -> np.ndarray:
     """exp(A h) for A = [[0, 1], [-w2, -2 a]], as fmus/flexible_joint/model.c (expm2): with the
@@ -132,6 +157,7 @@ class FlexibleJoint(PythonBlock):
                                  + ("> 0" if k in positive else ">= 0"))
             setattr(self, k, v)
         self.n = n
+        self._step_matrices: dict[float, list[np.ndarray]] = {}   # h -> exp(A h) per joint
         self.inputs = (Port("tau", n, "N.m", "motor torque (link side)"),
                        Port("q", n, "rad", "link angle"), Port("dq", n, "rad/s", "link velocity"))
         self.outputs = (Port("tau_link", n, "N.m", "spring torque on the link"),
@@ -149,12 +175,17 @@ class FlexibleJoint(PythonBlock):
         return np.concatenate([dq_m, (u[0] - self.B * dq_m - tau_link) / self.J])
 
     def update(self, t, x, u, h):
-        """The FMU's step: x(t + h) = x_inf + exp(A h) (x(t) - x_inf) per joint."""
+        """The FMU's step: x(t + h) = x_inf + exp(A h) (x(t) - x_inf) per joint (exp(A h) kept
+        per step size, as the FMU keeps it: the parameters are fixed)."""
         n = self.n
         out = np.empty(2 * n)
+        Es = self._step_matrices.get(h)
+        if Es is None:
+            Es = self._step_matrices[h] = [
+                _expm2(self.K[k] / self.J[k], 0.5 * (self.B[k] + self.d[k]) / self.J[k], h)
+                for k in range(n)]
         for k in range(n):
-            K, J, d = self.K[k], self.J[k], self.d[k]
-            E = _expm2(K / J, 0.5 * (self.B[k] + d) / J, h)
+            K, d, E = self.K[k], self.d[k], Es[k]
             z_inf = u[1][k] + (u[0][k] + d * u[2][k]) / K
             z, w = x[k] - z_inf, x[n + k]
             out[k] = z_inf + E[0, 0] * z + E[0, 1] * w
