@@ -76,6 +76,31 @@ _leave_server = False   # prestart found no log server: cosim run leaves one beh
 _session: LogProcess | None = None   # the Python API's writer, kept for the session's next runs
 
 
+_OFF, _ON = ("0", "off", "false", "no"), ("1", "on", "true", "yes")
+
+
+def server_possible() -> bool:
+    """A log server (:mod:`cosim.log.server`) can run here: Linux, and ``COSIM_LOG_SERVER`` is
+    not 0 (off, false, no)."""
+    off = os.environ.get("COSIM_LOG_SERVER", "").strip().lower() in _OFF
+    return not off and sys.platform.startswith("linux")
+
+
+def server_wanted() -> bool:
+    """Whether ``cosim run`` uses (and leaves behind) a log server: with ``COSIM_LOG_SERVER=1``,
+    or by default when its stderr is a terminal and ``CI`` is not set (so that scripts, batch jobs
+    and CI leave no resident process behind). Decided here, before :mod:`cosim.log.server` and
+    its imports are loaded, so that a run without one pays nothing for it."""
+    if not server_possible():
+        return False
+    if os.environ.get("COSIM_LOG_SERVER", "").strip().lower() in _ON:
+        return True
+    try:
+        return "CI" not in os.environ and sys.stderr is not None and sys.stderr.isatty()
+    except (OSError, ValueError):
+        return False
+
+
 def prestart() -> None:
     """Start a writer now (the CLI's first step), for :meth:`LogProcess.take_started` to use: the
     log server's spare, which has imported rerun already (:mod:`cosim.log.server`), if one is
@@ -85,8 +110,10 @@ def prestart() -> None:
     short run waits for)."""
     global _pending, _leave_server
     if _pending is None:
-        from . import server
-        proc, why = server.writer() if server.enabled() else (None, "off")
+        proc, why = None, "off"
+        if server_wanted():
+            from . import server
+            proc, why = server.writer()
         _leave_server = why in ("none", "stale")
         if proc is not None:
             _pending = LogProcess.start(proc=proc)

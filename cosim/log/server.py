@@ -56,27 +56,18 @@ FAILURES = 3        # spares that die before they are ready, in a row, before th
 NEXT_S = 5.0        # the next spare starts when the writer handed out ends, or this long after
 _ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 _LIMITS = ("RLIMIT_FSIZE", "RLIMIT_NOFILE", "RLIMIT_CORE")   # a run's limits its writer takes
-_OFF, _ON = ("0", "off", "false", "no"), ("1", "on", "true", "yes")
 
 
 def possible() -> bool:
     """A log server can run here: Linux, and ``COSIM_LOG_SERVER`` is not 0 (off, false, no)."""
-    off = os.environ.get("COSIM_LOG_SERVER", "").strip().lower() in _OFF
-    return not off and sys.platform.startswith("linux") and hasattr(socket, "send_fds")
+    from .process import server_possible
+    return server_possible()
 
 
 def enabled() -> bool:
-    """Whether ``cosim run`` uses (and leaves behind) a log server: with ``COSIM_LOG_SERVER=1``,
-    or by default when its stderr is a terminal and ``CI`` is not set (so that scripts, batch jobs
-    and CI leave no resident process behind)."""
-    if not possible():
-        return False
-    if os.environ.get("COSIM_LOG_SERVER", "").strip().lower() in _ON:
-        return True
-    try:
-        return "CI" not in os.environ and sys.stderr is not None and sys.stderr.isatty()
-    except (OSError, ValueError):
-        return False
+    """Whether ``cosim run`` uses (and leaves behind) a log server (:func:`~cosim.log.process.server_wanted`)."""
+    from .process import server_wanted
+    return server_wanted()
 
 
 def _key() -> list[str]:
