@@ -401,7 +401,7 @@ def parser() -> argparse.ArgumentParser:
 
     ls = sub.add_parser("log-server", help="the resident log writer that saves `cosim run` rerun's import",
                         description="The log server keeps a log writer that has imported rerun ready for the "
-                                    "next `cosim run` (0.2-0.3 s less per run). A logged run in a terminal starts "
+                                    "next `cosim run` (0.3-0.5 s less per run). A logged run in a terminal starts "
                                     "it (COSIM_LOG_SERVER=1: any run; 0: none); it ends after "
                                     "COSIM_LOG_SERVER_IDLE s (default 900) without a run.")
     ls.add_argument("action", nargs="?", choices=("status", "start", "stop"), default="status",
