@@ -170,7 +170,9 @@ def cmd_run(a) -> int:
             process.discard_pending()
     if res.rrd is not None:   # no log server answered: leave one, for the next run's writer
         from .log import process
-        process.leave_server()
+        if process.leave_server() and not a.quiet:
+            print("started the log server: the next runs start faster (`cosim log-server stop` ends it; "
+                  "COSIM_LOG_SERVER=0 leaves none)", file=sys.stderr)
     _summary(res, sys.stdout)
     if res.status in ("diverged", "halted"):
         return EXIT_RUN if a.strict else EXIT_OK

@@ -65,15 +65,16 @@ def test_the_first_run_leaves_a_server_whose_writer_logs_the_next_run_as_its_own
     in another folder with a relative --out, gets the server's spare: its file lands in that
     folder (the run's working folder reached the writer) and holds what the forked writer wrote."""
     assert server.status() is None
-    first = cosim("run", str(SCENARIO), "--t-end", "0.5", "--out", str(tmp_path / "forked"), "-q", env=env)
+    first = cosim("run", str(SCENARIO), "--t-end", "0.5", "--out", str(tmp_path / "forked"), env=env)
     assert first.returncode == 0, first.stderr
+    assert "started the log server: the next runs start faster (`cosim log-server stop` ends it" in first.stderr
     st = server.wait_ready(60.0)
     assert st is not None and st["served"] == 0
     work = tmp_path / "elsewhere"
     work.mkdir()
     second = cosim("run", str(SCENARIO), "--t-end", "0.5", "--out", "runs", "-q", env=env, cwd=work)
     assert second.returncode == 0, second.stderr
-    assert server.status()["served"] == 1
+    assert server.status()["served"] == 1 and "started the log server" not in second.stderr
     forked, = (tmp_path / "forked").glob("*.rrd")
     served, = (work / "runs").glob("*.rrd")
     verify(served)

@@ -121,14 +121,17 @@ def prestart() -> None:
             _pending = LogProcess.start(fork=hasattr(os, "fork") and threading.active_count() == 1)
 
 
-def leave_server() -> None:
+def leave_server() -> bool:
     """After a logged ``cosim run`` whose writer was its own fork because no log server answered:
-    start one, so that the next run's writer has imported rerun before the run starts."""
+    start one, so that the next run's writer has imported rerun before the run starts. Whether
+    one was started."""
     global _leave_server
-    if _leave_server:
-        _leave_server = False
-        from . import server
-        server.launch()
+    if not _leave_server:
+        return False
+    _leave_server = False
+    from . import server
+    server.launch()
+    return True
 
 
 @atexit.register
