@@ -1,15 +1,16 @@
 /* Serial revolute arm of ARM_N elastic joints, arm, springs and rotors integrated together
  * (eqs. 116-117, link-side reflected coordinates; see README.md):
  *
- *     D(q) ddq = tau_link + tau_ext - C(q, dq) dq - g(q) - friction(dq)
+ *     D(q) ddq = tau_link + tau_ext - C(q, dq) dq - g(q) - tau_f,   tau_f = friction(dq)
  *     J ddq_m = tau - B dq_m - tau_link,        tau_link = K (q_m - q) + d (dq_m - dq)
  *
  * The friction is the static model of fmus/common/friction.h (viscous, smoothed Coulomb, Stribeck;
- * LuGre's bristle state is not carried here). The arm terms come from arm_dynamics.c (the kernels of fmus/serial_arm and cosim.robots). The
- * state is the outputs q, dq, q_m, dq_m; RK4 with the inputs held over the communication step.
- * The spring makes the model stiff: each step takes max(n_substeps, ceil(h w / 0.2)) substeps,
- * w an upper bound of the fastest rate at the step's start, so a substep stays within RK4's
- * accurate range (w dt <= 0.2) at any communication step. */
+ * LuGre's bristle state is not carried here); tau_f at the output instant is an output too,
+ * computed with ddq. The arm terms come from arm_dynamics.c (the kernels of fmus/serial_arm and
+ * cosim.robots). The state is the outputs q, dq, q_m, dq_m; RK4 with the inputs held over the
+ * communication step. The spring makes the model stiff: each step takes max(n_substeps,
+ * ceil(h w / 0.2)) substeps, w an upper bound of the fastest rate at the step's start, so a
+ * substep stays within RK4's accurate range (w dt <= 0.2) at any communication step. */
 #include "cosim_model.h"
 
 #include <math.h>
@@ -36,21 +37,26 @@ static void load_state(const ModelVars *v, double *x) {
     }
 }
 
-/* dx/dt of x = (q, dq, q_m, dq_m); the spring torque in tau_link. Returns 0, or -1 if D(q) is not
- * positive definite. */
+/* dx/dt of x = (q, dq, q_m, dq_m); with tau_link given (the outputs), the spring torque in
+ * tau_link and the link friction torque in tau_f (both, or neither: one test per joint in the
+ * RK4 stages). Returns 0, or -1 if D(q) is not positive definite. */
 static int derivative(const ModelVars *v, const arm_model *arm, const double *x, double *dx,
-                      double *tau_link) {
+                      double *tau_link, double *tau_f) {
     const double *q = x, *dq = x + ARM_N, *q_m = x + 2 * ARM_N, *dq_m = x + 3 * ARM_N;
     double u[ARM_N], spring[ARM_N];
     int i;
     for (i = 0; i < ARM_N; i++) {
         const friction_params fp = joint_friction(v, i);
         spring[i] = VEC(v->K)[i] * (q_m[i] - q[i]) + VEC(v->d)[i] * (dq_m[i] - dq[i]);
-        u[i] = spring[i] + VEC(v->tau_ext)[i] - friction_torque(&fp, dq[i], NULL, 0.0);
+        const double f = friction_torque(&fp, dq[i], NULL, 0.0);
+        u[i] = spring[i] + VEC(v->tau_ext)[i] - f;
         dx[i] = dq[i];
         dx[2 * ARM_N + i] = dq_m[i];
         dx[3 * ARM_N + i] = (VEC(v->tau)[i] - VEC(v->B)[i] * dq_m[i] - spring[i]) / VEC(v->J)[i];
-        if (tau_link) tau_link[i] = spring[i];
+        if (tau_link) {
+            tau_link[i] = spring[i];
+            tau_f[i] = f;
+        }
     }
     return arm_forward_dynamics(arm, v->theta, ARM_GRAVITY, q, dq, u, dx + ARM_N);
 }
@@ -132,7 +138,7 @@ CosimStatus model_initialize(Model *m) {
         x[2 * ARM_N + i] = VEC(v->q_m)[i] = VEC(v->q_m0)[i];
         x[3 * ARM_N + i] = VEC(v->dq_m)[i] = VEC(v->dq_m0)[i];
     }
-    if (derivative(v, &arm, x, dx, NULL) != 0)
+    if (derivative(v, &arm, x, dx, NULL, NULL) != 0)
         return cosim_log(m, COSIM_ERROR, "the inertia matrix D(q0) of the parameters theta is not "
                          "positive definite (theta is not a rigid body)");
     return COSIM_OK;
@@ -153,13 +159,13 @@ CosimStatus model_step(Model *m, double t, double h) {
     }
     const double dt = h / n_sub;
     for (k = 0; k < n_sub && rc == 0; k++) {
-        rc |= derivative(v, &arm, x, k1, NULL);
+        rc |= derivative(v, &arm, x, k1, NULL, NULL);
         for (i = 0; i < NS; i++) y[i] = x[i] + 0.5 * dt * k1[i];
-        rc |= derivative(v, &arm, y, k2, NULL);
+        rc |= derivative(v, &arm, y, k2, NULL, NULL);
         for (i = 0; i < NS; i++) y[i] = x[i] + 0.5 * dt * k2[i];
-        rc |= derivative(v, &arm, y, k3, NULL);
+        rc |= derivative(v, &arm, y, k3, NULL, NULL);
         for (i = 0; i < NS; i++) y[i] = x[i] + dt * k3[i];
-        rc |= derivative(v, &arm, y, k4, NULL);
+        rc |= derivative(v, &arm, y, k4, NULL, NULL);
         for (i = 0; i < NS; i++) x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
     }
     if (rc != 0)
@@ -186,7 +192,8 @@ void model_outputs(Model *m) {
     int i;
     make_arm(v->gravity, &arm);
     load_state(v, x);
-    /* D(q) was positive definite at this state (checked by the step or the initialization) */
-    derivative(v, &arm, x, dx, VEC(v->tau_link));
+    /* D(q) was positive definite at this state (checked by the step or the initialization);
+     * tau_f is the friction in this ddq, computed with it */
+    derivative(v, &arm, x, dx, VEC(v->tau_link), VEC(v->tau_f));
     for (i = 0; i < ARM_N; i++) VEC(v->ddq)[i] = dx[ARM_N + i];
 }
