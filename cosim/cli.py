@@ -180,14 +180,14 @@ def cmd_run(a) -> int:
 
 
 def cmd_log_server(a) -> int:
-    from .log import server
+    from .log import process, server
 
     if a.action == "stop":
         pid = server.stop()
         print(f"log server {pid} stopped" if pid else "no log server is running")
         return EXIT_OK
     if a.action == "start":
-        if not server.possible():
+        if not process.server_possible():
             print("error: the log server is off here (COSIM_LOG_SERVER=0, or not Linux)", file=sys.stderr)
             return EXIT_INPUT
         server.launch()
@@ -196,7 +196,7 @@ def cmd_log_server(a) -> int:
             return EXIT_RUN
     st = server.status()
     if st is None:
-        print("no log server is running" + ("" if server.possible() else " (off: COSIM_LOG_SERVER=0, or not Linux)"))
+        print("no log server is running" + ("" if process.server_possible() else " (off: COSIM_LOG_SERVER=0, or not Linux)"))
         return EXIT_OK
     import time
     spare = {"ready": "ready", "starting": "starting (importing rerun)",

@@ -3,7 +3,7 @@
 A log writer (:mod:`cosim.log.process`) must import rerun before it can write a row: 0.6-1 s,
 longer than building and simulating the default scenario, so it is what a short ``cosim run``
 waits for. A logged ``cosim run`` in a terminal therefore leaves this server behind (see
-:func:`enabled`). The server keeps one *spare*: a process that has imported rerun and the writer,
+:func:`~cosim.log.process.server_wanted`). The server keeps one *spare*: a process that has imported rerun and the writer,
 and waits. The next ``cosim run`` hands the spare its pipes (file descriptors over a Unix socket,
 ``SCM_RIGHTS``), and the spare becomes that run's writer as a fork of the run would be: the same
 messages and answers, its lines on the run's stderr, the run's working folder (a descriptor of
@@ -56,18 +56,6 @@ FAILURES = 3        # spares that die before they are ready, in a row, before th
 NEXT_S = 5.0        # the next spare starts when the writer handed out ends, or this long after
 _ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 _LIMITS = ("RLIMIT_FSIZE", "RLIMIT_NOFILE", "RLIMIT_CORE")   # a run's limits its writer takes
-
-
-def possible() -> bool:
-    """A log server can run here: Linux, and ``COSIM_LOG_SERVER`` is not 0 (off, false, no)."""
-    from .process import server_possible
-    return server_possible()
-
-
-def enabled() -> bool:
-    """Whether ``cosim run`` uses (and leaves behind) a log server (:func:`~cosim.log.process.server_wanted`)."""
-    from .process import server_wanted
-    return server_wanted()
 
 
 def _key() -> list[str]:
