@@ -59,6 +59,13 @@ class LawBlock(ctypes.Structure):
                 ("nu", ctypes.c_int)]
 
 
+class LawLoop(ctypes.Structure):
+    """Mirror of ``law_loop`` (law.h): a bound twin as a block of the compiled loop."""
+
+    _fields_ = [("b", _P), ("nx", ctypes.c_int), ("periodic", ctypes.c_int), ("count", ctypes.c_int),
+                ("k", ctypes.c_long)]
+
+
 class LawUpdate(ctypes.Structure):
     """Mirror of ``law_update`` (law.h)."""
 
@@ -285,7 +292,55 @@ def bind(block: Any, spec: Kernel) -> str | None:
     block.io = io
     block.advance = advance
     block._kernel_keep = keep
+    lp = LawLoop(pb, nx, int(periodic), int(fresh and nx > 0), 0)
+    keep.append(lp)
+    block._c_parts = (lib, lp, ux_buf, y_buf, nu, nx, spans, fresh)
     return None
+
+
+def c_step(block: Any):
+    """The bound twin's step in the compiled loop (cosim.cloop): the inputs copied into its
+    buffer, law_loop_io and law_loop_advance (law.c), the outputs copied out; or why none."""
+    parts = block.__dict__.get("_c_parts")
+    if parts is None or block.__dict__.get("_kernel_keep") is None:
+        why = block.kernel_refusal() or "its compiled twin is not bound"
+        return f"has no C step (its Python law runs: {why})"
+    from cosim.cloop import CStep
+    lib, lp, ux_buf, y_buf, nu, nx, spans, fresh = parts
+    fn = lambda f: ctypes.cast(f, _P).value
+    base, ybase, me = ux_buf.ctypes.data, y_buf.ctypes.data, ctypes.addressof(lp)
+    ins, at = [], []
+    off = 0
+    for slot, p in zip(block._in_slots, block.inputs):
+        ins.append(("in", slot, base + 8 * off, p.size))
+        at.append((off, off + p.size))
+        off += p.size
+    outs = [("out", slot, ybase + 8 * part.start, part.stop - part.start) for slot, part in spans]
+    x_view = ux_buf[nu:nu + nx]
+
+    def before(k: int) -> int | None:
+        if fresh and block._fresh:   # the first step sets extra states from the measurements
+            return k
+        if nx:
+            x_view[:] = block.x
+        lp.k = block._k if fresh else 0
+        return None
+
+    def after(k0: int, k1: int) -> None:
+        if nx:
+            block.x = x_view.copy()
+        if fresh:
+            block._k = lp.k
+        block.u = tuple(ux_buf[a:b].copy() for a, b in at)
+        if hasattr(block, "_law_cache"):
+            block._law_cache = block._rate_cache = None
+
+    def failed(where: str, rc: int, t: float, H: float) -> None:
+        """The twin declined this instant: the Python law takes the step (and reports what is wrong)."""
+
+    return CStep(io=[*ins, ("call", fn(lib.law_loop_io), me), *outs],
+                 advance=[("call", fn(lib.law_loop_advance), me)] if nx else [],
+                 before=before, after=after, failed=failed)
 
 
 def _attr(block: Any, name: Any) -> Any:
@@ -325,5 +380,5 @@ def retune(block: Any) -> None:
 
 def unbind(block: Any) -> None:
     """Back to the Python law (the class's io and advance)."""
-    for k in ("io", "advance", "_kernel_keep", "_kernel_refill"):
+    for k in ("io", "advance", "_kernel_keep", "_kernel_refill", "_c_parts"):
         block.__dict__.pop(k, None)

@@ -230,6 +230,9 @@ class TrackingController(PythonBlock):
             return "compiled = false"
         return None
 
+    def c_step(self):
+        return _kernel.c_step(self)
+
     def start(self, t0: float) -> None:
         _kernel.unbind(self)
         super().start(t0)

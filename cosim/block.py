@@ -27,6 +27,7 @@ so they can be tested alone, without a master.
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 from dataclasses import dataclass
 from operator import itemgetter
@@ -150,6 +151,11 @@ class Block:
         during initialisation (an FMU in initialization mode) overrides it."""
 
     # -- state, for retaking a rejected step --
+    def c_step(self) -> Any:
+        """This block's step in C for the compiled loop (a :class:`cosim.cloop.CStep`, asked at
+        the start of a run), or why it has none (a phrase: "has no C step (...)")."""
+        return f"has no C step (a {type(self).__name__})"
+
     def rollback_refusal(self) -> str | None:
         """None when :meth:`get_state`/:meth:`set_state` work, else why not (for messages)."""
         return f"{type(self).__name__} does not implement get_state and set_state"
@@ -331,7 +337,9 @@ class PythonBlock(Block):
         if ys is None or len(ys) != len(self.outputs):
             self._batched = False
             return False
-        self._rows = list(zip(*(list(np.ascontiguousarray(y, dtype=float)) for y in ys)))
+        ys = [np.ascontiguousarray(y, dtype=float).reshape(len(times), -1) for y in ys]
+        self._rows = list(zip(*(list(y) for y in ys)))
+        self._table = (self._rows, np.hstack(ys))   # the same rows as one array, for the C loop
         self._row_t = times.tolist()  # floats: compared with the master's t at every step
         self._i = 0
         return True
@@ -386,6 +394,37 @@ class PythonBlock(Block):
             self._i = i + 1
         elif self._has_state:
             self._vals[self._out_slice] = self.output(t, self.x, self.u)
+
+    def c_step(self) -> Any:
+        """A source that computes its outputs ahead (:meth:`output_batch`) has a C step: its
+        rows, copied from the batch it computed in Python; other Python blocks have none."""
+        if not (self._batched and self.refresh == self._refresh_batched):
+            return f"has no C step (a Python block, {type(self).__name__})"
+        from .cloop import CStep
+        cell, counter = ctypes.c_void_p(), ctypes.c_long()
+        width = sum(p.size for p in self.outputs)
+        h, m, slot = self.comm_step, self.rate, self._out_slots[0]
+
+        def before(k: int) -> int:
+            """The rows of the refreshes after step k, computed now if the batch has run out
+            (as refresh would at the first of them); the last step they cover."""
+            r1 = (k // m + 1) * m            # the next refresh publishes the row of step r1
+            t1 = self._t0 + r1 * h
+            i = self._i
+            if not (self._batched and (i < len(self._row_t) and self._row_t[i] == t1 or self._fill(t1))):
+                return k
+            rows, table = self._table
+            if rows is not self._rows:       # a batch restored by set_state
+                table = np.array([np.concatenate(r) for r in self._rows])
+                self._table = (self._rows, table)
+            cell.value, counter.value = table.ctypes.data, self._i
+            return r1 + (len(self._row_t) - self._i) * m - 1
+
+        def after(k0: int, k1: int) -> None:
+            self._i = counter.value
+
+        return CStep(refresh=[("row", slot, width, ctypes.addressof(cell), ctypes.addressof(counter))],
+                     before=before, after=after, keep=(cell, counter))
 
     def io(self, t: float) -> None:
         self.u = self._get_u(self._vals)

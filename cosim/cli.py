@@ -120,7 +120,7 @@ def _summary(res, out) -> None:
     if res.monitors:
         _monitor_summary(res.monitors, w)
     w(f"  simulated {m['sim_time']:.6g} s in {m['wall_time']:.3f} s wall "
-      f"({m['real_time_factor']:.1f}x real time, {m['steps']} steps)\n")
+      f"({m['real_time_factor']:.1f}x real time, {m['steps']} steps, {m.get('loop', 'python')} loop)\n")
     if "realtime" in m:
         from .realtime import summary
         w(f"  {summary(m['realtime'])}\n")

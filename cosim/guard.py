@@ -211,7 +211,8 @@ def signals() -> Iterator[None]:
         STOP[:] = [0, False]
 
 
-_FMU_FILES = tuple(str(Path(__file__).with_name("fmu") / f) for f in ("block.py", "calls.py", "me.py"))
+_FMU_FILES = (*(str(Path(__file__).with_name("fmu") / f) for f in ("block.py", "calls.py", "me.py")),
+              str(Path(__file__).with_name("cloop") / "__init__.py"))   # the compiled loop calls FMUs
 
 
 def _in_fmu_call(frame) -> bool:
@@ -225,9 +226,12 @@ def _in_fmu_call(frame) -> bool:
 def _call_at(frame) -> tuple[str, str, float | None] | None:
     """(block, FMI function, time) of the FMU call a thread is in, from the master's frame and
     the call's ``fmi_call`` (cosim.fmu.calls); None outside the master's loop."""
+    from .cloop import Compiled
     from .master.loop import LOOP_CODES
     f = frame
     while f is not None:
+        if f.f_code is Compiled.run.__code__:   # in the compiled loop: the call it is in, its rows
+            return f.f_locals["self"].crashed_in()
         if f.f_code in LOOP_CODES:
             loc = f.f_locals
             fn, t = loc.get("f"), loc.get("t")

@@ -67,6 +67,9 @@ _HEADER = 3  # t, H, phase
 class IsolatedFMU(FMUBlock):
     """An FMU run in a child process; to the master, an FMUBlock like any other."""
 
+    def c_step(self):
+        return "has no C step (isolated: its calls go to another process)"
+
     def __init__(self, name: str, path, *, params: dict[str, Any] | None = None,
                  ports: dict[str, list[str]] | None = None, rate: int = 1,
                  where: str | None = None, file: str | None = None,

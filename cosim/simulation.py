@@ -476,6 +476,10 @@ class Simulation:
         m["sim_time"] = sim_time
         m["real_time_factor"] = sim_time / wall if wall > 0 else float("inf")
         m["steps"] = stats.steps
+        why = built.master._c_refusal
+        m["loop"] = "compiled" if why is None else "python"   # cosim.cloop
+        if why is not None:
+            m["loop_why"] = why
         if self.pacer is not None:
             m["realtime"] = self.pacer.report()
         t, data = self.memory.arrays(rec.width) if self.memory else (np.zeros(0), np.zeros((0, rec.width)))

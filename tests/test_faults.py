@@ -405,15 +405,15 @@ def progress_marks(path: Path) -> np.ndarray:
 
 
 def test_signals_and_kill_on_a_long_logged_run(dirs, fault_fmus):
-    """A run of an hour of simulated time, logged with chunks too long to fill in the test (the wall
-    time alone bounds the sends): SIGINT and SIGTERM stop it with a verified log and exit
+    """A run of ten hours of simulated time (the compiled loop takes one hour in seconds), logged
+    with chunks too long to fill in the test (the wall time alone bounds the sends): SIGINT and SIGTERM stop it with a verified log and exit
     130 / 143; kill -9 after 5 s of running leaves a log whose data end at most one
     second of wall time before the kill; the next start removes the killed run's temporary
     folder and names its log."""
     runs = {}
     for name in ("INT", "TERM", "KILL"):
         d = dirs(name)
-        s = scenario(d / "s.toml", fault_fmus[2], t_end=3600.0, logging="chunk_rows = 65536")
+        s = scenario(d / "s.toml", fault_fmus[2], t_end=36000.0, logging="chunk_rows = 65536")
         args = ["-c", KILL_DRIVER, str(s), str(d / "marks")] if name == "KILL" else ["run", str(s), "-q"]
         runs[name] = (d, spawn(args, d))
 

@@ -412,3 +412,23 @@ double lm_kinetic(const law_model *m, const double *theta, const double *q, cons
     law_matTvec(n, n, D, x, Dx);        /* x^T D, then . x: numpy's dq @ D @ dq */
     return 0.5 * law_dot(n, Dx, x);
 }
+
+/* The bound twin as a block of the compiled loop (cosim/cloop): io runs the law on the inputs the
+ * loop copied into ux (and sets the update's step count), advance takes x_next as the state, as
+ * controllers/_kernel.py's bound io and advance do. */
+int law_loop_io(void *self, double t, double H)
+{
+    law_loop *l = (law_loop *)self;
+    (void)H;
+    if (l->periodic) l->b->c->upd->k = l->k;
+    return law_run(l->b, t);
+}
+
+int law_loop_advance(void *self, double t, double H)
+{
+    law_loop *l = (law_loop *)self;
+    (void)t; (void)H;
+    memcpy((double *)l->b->ux + l->b->nu, l->b->x_next, (size_t)l->nx * sizeof(double));
+    if (l->count) l->k++;
+    return 0;
+}

@@ -98,6 +98,18 @@ typedef struct {
 
 int law_run(const law_block *b, double t);
 
+/* A bound twin in the compiled loop (cosim/cloop): law_loop_io and law_loop_advance are its C step. */
+typedef struct {
+    const law_block *b;
+    int nx;
+    int periodic;              /* update_period > 1: the update's step count is set before each law_run */
+    int count;                 /* the block counts its steps (k, after each advance) */
+    long k;
+} law_loop;
+
+int law_loop_io(void *self, double t, double H);
+int law_loop_advance(void *self, double t, double H);
+
 /* --- the model (theta: a parameter vector of the model, p long) --- */
 void lm_regressor(const law_model *m, const double *q, const double *dq, const double *v,
                   const double *a, double *Y);                          /* Y, n x p */

@@ -38,6 +38,30 @@ def _step_library():
     return lib
 
 
+def c_step(self):
+    """The FMU's step in the compiled loop (cosim.cloop): the copies of its Real inputs into
+    their buffer and the one-call step of bind_step_call, made from C (the same FMI calls, in
+    the same order, on the same buffers); or why it has none."""
+    parts = self.__dict__.get("_c_parts")
+    if parts is None:
+        return "has no C step (its ports are not all Real, or the FMU step helper did not build)"
+    from ..cloop import CStep
+    lib, v2, p_call, call, ft, publish, names, fail, step_failed = parts
+    loop_fn = ctypes.cast(lib.cosim_fmi2_loop if v2 else lib.cosim_fmi3_loop, ctypes.c_void_p).value
+    ins = [("in", s, view.ctypes.data, view.size) for view, s in self._in_pairs]
+    outs = lambda pub: [("out", s, part.ctypes.data, part.size) for s, part in pub.outs]
+    io = ins if ft is None else [*ins, ("call", loop_fn, ft[0], names[0]), *outs(ft[2])]
+
+    def failed(where: str, rc: int, t: float, H: float) -> None:
+        st = rc & 0xFF
+        if where == "io":
+            fail(names[ft[1].failed], st, t)
+        c = call
+        step_failed(t, H, st, names[c.failed], c.event, c.terminate, c.early, c.last_t)
+
+    return CStep(io=io, advance=[("call", loop_fn, p_call, names[1])], refresh=outs(publish), failed=failed)
+
+
 
 def bind_fast_calls(self) -> None:
     """Bind refresh/io/advance as closures over preallocated ctypes buffers.
@@ -142,6 +166,7 @@ def bind_fast_calls(self) -> None:
                 fill(t)
                 publish(t)
             get.publish, get.fill, get.get_f, get.buffer = publish, fill, get_f, (vr, nvr, val, n)
+            publish.outs = [(s, np_all[part]) for s, part in spans]   # for the compiled loop
         else:
             def get(t):
                 st = get_f(c, vr, nvr, val) if v2 else get_f(c, vr, nvr, val, n)
@@ -192,6 +217,7 @@ def bind_fast_calls(self) -> None:
             if st > 1:
                 fail(fname, st, t)
 
+    self._in_pairs = in_pairs   # (buffer view, slot) per Real input: the compiled loop's copies
     if len(in_pairs) == 1:   # one input port (the arms' tau): no loop
         (dst1, s1), = in_pairs
 
@@ -335,6 +361,8 @@ def bind_step_call(self, set_f, step_f, get_state, get_ft, in_buffer, copy_in, c
     # for the watchdog's message (cosim.guard): the call of each that does the work
     io.fmi_call, advance.fmi_call, publish.fmi_call = ((block, names[0]), (block, names[1]),
                                                        (block, names[2]))
+    self._c_parts = (lib, v2, p_call, call, None if get_ft is None else (p_ft, ft, get_ft.publish),
+                     publish, names, fail, step_failed)
     self.io, self.advance, self.refresh = io, advance, publish  # type: ignore[method-assign]
 
 

@@ -56,6 +56,9 @@ class MEBlock(FMUBlock):
 
     interface = "model_exchange"
     one_call_step = False   # the C step helper makes fmi2DoStep calls; ME has none
+
+    def c_step(self):
+        return "has no C step (a Model Exchange FMU: its events and substeps are handled in Python)"
     # RK4 substeps in C (fmus/common/fmi_me.c) where it can be built; False takes them in Python
     # (the tests compare the two)
     c_rk4: bool = True

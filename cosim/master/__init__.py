@@ -37,7 +37,13 @@ class Master(Schedule, Rollback):
 
     ``constants`` gives values for inputs that are not connected ({(block, port): value}); every
     other input must be connected exactly once.
+
+    ``loop``: "auto" takes the compiled loop (:mod:`cosim.cloop`) when every block has a C step
+    (``_c_refusal`` says why not after the start), "python" always the Python loop.
     """
+
+    loop = "auto"
+    _c_refusal: str | None = None
 
     def run(self, t_end: float, *, t0: float = 0.0, recorder: Recorder | None = None,
             record_every: int = 1, progress: Callable[[float], None] | None = None,

@@ -179,6 +179,11 @@ class Run:
         self.next_progress = self.progress_every
         self.next_flush = _time.monotonic() + self.flush_interval
         self.pack = self.recorder.packer(self.rec_get(m.vals)) if self.recorder is not None else None
+        # the compiled loop when every block has a C step (m._c_refusal says why not)
+        from ..cloop import compile_run
+        self.cl = compile_run(m, self) if m.loop == "auto" else None
+        if m.loop != "auto":
+            m._c_refusal = f"the loop is set to '{m.loop}'"
 
     def _end(self) -> None:
         """A run ended before its last step (a stepping user's close): the exchange at the time it
@@ -217,10 +222,34 @@ class Run:
         if recorder is not None:
             rec_times, rec_packed = recorder.times, recorder.packed
             rec_stop = recorder.stop
+        cl = self.cl
+        if cl is not None:
+            CHUNK, PYTHON, limit, chunk = cl.CHUNK, cl.PYTHON, cl.limit, cl.run
+            # the steps where Python takes over: checkpoints (saved by a Python step)
+            ck_at = self._ckpt_step(next_check, next_ckpt)
         try:
             while True:
                 try:
                     while True:
+                        if cl is not None and not stop[0]:
+                            k_end = limit(k, min(next_progress, n_steps, ck_at, k + CHUNK))
+                            if k_end > k:
+                                st, k, next_rec, next_check = chunk(k, k_end, next_rec, next_check, rec_stop)
+                                t = t0 + k * h
+                                if st and st != PYTHON:
+                                    self._c_stopped(st, t)   # raises, or the step is Python's
+                                elif k >= next_progress:
+                                    if k >= due:
+                                        progress(t)  # type: ignore[misc]
+                                        due = k + progress_every
+                                    if k == pause:
+                                        return
+                                    next_progress = min(due, pause)
+                                if recorder is not None and clock() >= next_flush:
+                                    next_flush = clock() + self.flush_interval
+                                    rec_stop = recorder.send()
+                                if not st and k < ck_at and k < n_steps and not stop[0]:
+                                    continue
                         t = t0 + k * h
                         io_j, adv_j, ref_j = phase(k % P)
                         for f in io_j:
@@ -245,6 +274,8 @@ class Run:
                             if k >= next_ckpt:  # where a rejected step rolls back to
                                 m._save(k)
                                 next_ckpt = k + ckpt_every
+                                if cl is not None:
+                                    ck_at = self._ckpt_step(next_check, next_ckpt)
                         if k == n_steps:
                             break
                         if stop[0]:
@@ -271,6 +302,8 @@ class Run:
                     next_check = k  # checked, and saved for rollback, at the next step
                     if refusal is None:
                         next_ckpt = k
+                        if cl is not None:
+                            ck_at = self._ckpt_step(next_check, next_ckpt)
                     if k == pause:
                         return
             if recorder is not None:
@@ -283,6 +316,26 @@ class Run:
             self.next_flush, self.next_progress = next_flush, due
             if recorder is not None:
                 recorder.stop = rec_stop
+
+    def _ckpt_step(self, next_check: int, next_ckpt: int) -> int:
+        """The step at which the loop saves its next checkpoint (the first check step from
+        ``next_check`` at or after ``next_ckpt``): a step the compiled loop leaves to Python."""
+        if next_ckpt > self.n_steps:
+            return self.n_steps + 1
+        k = next_check
+        if k < next_ckpt:
+            k += -(-(next_ckpt - k) // self.check_every) * self.check_every
+        return min(k, self.n_steps)
+
+    def _c_stopped(self, st: int, t: float) -> None:
+        """The compiled loop stopped at a failing call or a value beyond its bound (the signals
+        are those of that moment): raise as the Python loop would have, or return to let
+        Python take the step."""
+        if st == self.cl.BEYOND:
+            self._check(t, self.check_slots, self.bound)
+            raise RunError(f"internal: the compiled loop found a value beyond the bound at t = {t:.6g} s "
+                           f"that the Python check did not")
+        self.cl.failed(t)
 
     # ---------- divergence ----------
     def _check_slots(self, bound: float) -> tuple[list[tuple[int, float]], Any, np.ndarray]:

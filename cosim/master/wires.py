@@ -86,6 +86,13 @@ class Wire(PythonBlock):
         vals = self._vals
         vals[self._out_slots[0]] = self._fill(vals, self._in_slots)
 
+    def c_step(self):
+        """The same copies in C: bus to bus, each term of the destination's elements."""
+        from ..cloop import CStep
+        y = self._out_slots[0]
+        return CStep(io=[("bus", y, d.start, self._in_slots[i], s.start, d.stop - d.start, f, o)
+                         for d, i, s, f, o in self.terms])
+
     def output(self, t: float, x: np.ndarray, u: tuple) -> tuple:
         """The same value from the inputs ``u`` (for the linearizer, which evaluates blocks so)."""
         return (self._fill([np.asarray(v, float) for v in u], range(len(u))),)

@@ -76,3 +76,20 @@ int cosim_fmi3_calls(cosim_step_call *s, double t, double h)
     }
     return worst;
 }
+
+/* The same calls as a step of the compiled loop (cosim/cloop/loop.c): 0, or the worst status when
+ * it is above Warning, or 256 + the status for an FMI 3.0 step that asked for an event or for
+ * termination or returned early (the importer reports each as the Python step would). */
+int cosim_fmi2_loop(void *s, double t, double h)
+{
+    const int st = cosim_fmi2_calls((cosim_step_call *)s, t, h);
+    return st > 1 ? st : 0;
+}
+
+int cosim_fmi3_loop(void *s, double t, double h)
+{
+    cosim_step_call *c = (cosim_step_call *)s;
+    const int st = cosim_fmi3_calls(c, t, h);
+    if (st > 1) return st;
+    return (c->step && (c->event || c->terminate || c->early)) ? 256 + st : 0;
+}
