@@ -255,6 +255,7 @@ def cmd_check(a) -> int:
             print(f"  warning: {warn}")
         from .master.wires import WIRE_PREFIX, is_wire
         print("  order within a step: " + " -> ".join(b.name for b in m.order if not is_wire(b)))
+        print(f"  loop: {_loop_of(m, scn)}")
         for w in (b for b in m.blocks if is_wire(b)):   # a port fed element by element, or scaled
             print(f"  {w.name.removeprefix(WIRE_PREFIX)} is fed by: " + "; ".join(w.element_map()))
         kept = [f"{b.name}.{n} = {_start_text(*v)}" for b in m.blocks for n, v in getattr(b, "on_start", {}).items()]
@@ -296,6 +297,15 @@ def cmd_check(a) -> int:
         for b in built.blocks:
             b.close()
     return EXIT_OK
+
+
+def _loop_of(m, scn) -> str:
+    """Which loop a run takes and why: the blocks are started (as a run of no steps) and asked
+    for their C steps (cosim.cloop)."""
+    run = m.start(scn.t_start, t0=scn.t_start)
+    run.finish()
+    why = m._c_refusal
+    return "compiled (every block has a C step: cosim/cloop)" if why is None else f"python ({why})"
 
 
 def cmd_linearize(a) -> int:

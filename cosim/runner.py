@@ -57,6 +57,8 @@ def _build(scn: Scenario, isolate: bool) -> Built:
         constants = {(spec.name, k): v for spec in scn.components for k, v in spec.inputs.items()}
         constants.update(_external_inputs(scn, blocks, constants))
         master = Master(blocks, scn.connections, scn.step, constants=constants, file=scn.file)
+        if scn.loop != "auto":   # else the class's default (Master.loop)
+            master.loop = scn.loop
         if scn.monitors:
             from . import monitors
             monitors.check_ports(scn.monitors, [n for n, _ in master.signals()], scn.file)

@@ -66,7 +66,8 @@ ME_KEYS = ("solver", "n_substeps", "rtol", "atol")
 INTERFACES = ("co_simulation", "model_exchange")
 #: Seconds an isolated FMU may take for one call before the run gives up on it (``timeout_s``).
 DEFAULT_TIMEOUT_S = 10.0
-SIM_KEYS = {"t_end", "step", "t_start", "diverge_bound", "seed", "external", "realtime"}
+SIM_KEYS = {"t_end", "step", "t_start", "diverge_bound", "seed", "external", "realtime", "loop"}
+LOOPS = ("auto", "python")   # simulation.loop: the compiled loop where it can run (cosim.cloop), or Python always
 LOG_KEYS = {"enabled", "dir", "file", "every", "chunk_rows", "flush_interval"} | declared.KEYS
 
 
@@ -124,6 +125,7 @@ class Scenario:
     external: list[tuple[str, str]] = field(default_factory=list)
     # simulation.realtime: steps paced to the wall clock at this factor (cosim.realtime); None: as fast as it goes
     realtime: float | None = None
+    loop: str = "auto"              # simulation.loop (LOOPS)
 
     @property
     def file(self) -> str:
@@ -380,6 +382,9 @@ def _load(path: Path, overrides: dict[str, Any] | None, t_end: float | None, ste
             realtime = check_factor(sim["realtime"], "realtime")
         except ValueError as exc:
             raise _err(str(exc).partition(": ")[2], f, "simulation.realtime") from None
+    loop = sim.get("loop", "auto")
+    if loop not in LOOPS:
+        raise _err(f"expected one of {', '.join(map(repr, LOOPS))}, got {loop!r}", f, "simulation.loop")
 
     conns_raw = data.get("connections", [])
     if not isinstance(conns_raw, list) or not all(isinstance(c, str) for c in conns_raw):
@@ -427,7 +432,7 @@ def _load(path: Path, overrides: dict[str, Any] | None, t_end: float | None, ste
     return Scenario(path=path, name=name, description=description, text=text, t_end=t_end_v,
                     step=step_v, t_start=t_start, diverge_bound=bound, components=comps,
                     connections=conns, logging=log, defaults_from=defaults_from, monitors=mons,
-                    seed=seed, external=external, realtime=realtime)
+                    seed=seed, external=external, realtime=realtime, loop=loop)
 
 
 def _external(v: Any, names: set[str], f: str) -> list[tuple[str, str]]:

@@ -26,6 +26,7 @@ if TYPE_CHECKING:
 
 HERE = Path(__file__).resolve().parent
 CHUNK = 1000          # steps a chunk at most: the wall time between the log's flushes stays short
+MIN_CHUNK = 4         # fewer steps are taken in Python (a chunk's copies in and out cost about 3 steps)
 MAX_OPS = 1 << 20     # a program longer than this (a huge phase count) runs the Python loop
 
 COPY, AXPB, CALL, ROW = 0, 1, 2, 3
@@ -117,7 +118,7 @@ def refusal(master: "Master") -> str | None:
 class Compiled:
     """The program of a started run and its state between chunks."""
 
-    CHUNK, DONE, PYTHON, FAILED, BEYOND = CHUNK, DONE, PYTHON, FAILED, BEYOND
+    CHUNK, MIN_CHUNK, DONE, PYTHON, FAILED, BEYOND = CHUNK, MIN_CHUNK, DONE, PYTHON, FAILED, BEYOND
 
     def __init__(self, master: "Master", steps: dict[str, CStep], run: Any) -> None:
         m = self.master = master

@@ -183,7 +183,7 @@ class Run:
         from ..cloop import compile_run
         self.cl = compile_run(m, self) if m.loop == "auto" else None
         if m.loop != "auto":
-            m._c_refusal = f"the loop is set to '{m.loop}'"
+            m._c_refusal = f"simulation.loop is '{m.loop}'"
 
     def _end(self) -> None:
         """A run ended before its last step (a stepping user's close): the exchange at the time it
@@ -224,7 +224,7 @@ class Run:
             rec_stop = recorder.stop
         cl = self.cl
         if cl is not None:
-            CHUNK, PYTHON, limit, chunk = cl.CHUNK, cl.PYTHON, cl.limit, cl.run
+            CHUNK, MIN_CHUNK, PYTHON, limit, chunk = cl.CHUNK, cl.MIN_CHUNK, cl.PYTHON, cl.limit, cl.run
             # the steps where Python takes over: checkpoints (saved by a Python step)
             ck_at = self._ckpt_step(next_check, next_ckpt)
         try:
@@ -233,7 +233,7 @@ class Run:
                     while True:
                         if cl is not None and not stop[0]:
                             k_end = limit(k, min(next_progress, n_steps, ck_at, k + CHUNK))
-                            if k_end > k:
+                            if k_end >= k + MIN_CHUNK:   # a step or two cost less in Python than a chunk's sync
                                 st, k, next_rec, next_check = chunk(k, k_end, next_rec, next_check, rec_stop)
                                 t = t0 + k * h
                                 if st and st != PYTHON:
