@@ -316,8 +316,11 @@ class PythonBlock(Block):
         self._has_x = self.x.size > 0
         self.u = tuple(np.zeros(p.size) for p in self.inputs)
         self._t0 = t0
-        self._rows: list = []
+        self._rows: list | None = []
         self._row_t: list[float] = []
+        self._batch: list = []
+        self._table = np.zeros((0, 0))
+        self._c_rows = False   # the compiled loop reads the rows from _table
         self._i = 0
         self._batched = (not self.inputs and not self._has_x and self.comm_step is not None
                          and type(self).output_batch is not PythonBlock.output_batch)
@@ -337,9 +340,9 @@ class PythonBlock(Block):
         if ys is None or len(ys) != len(self.outputs):
             self._batched = False
             return False
-        ys = [np.ascontiguousarray(y, dtype=float).reshape(len(times), -1) for y in ys]
-        self._rows = list(zip(*(list(y) for y in ys)))
-        self._table = (self._rows, np.hstack(ys))   # the same rows as one array, for the C loop
+        self._batch = [np.ascontiguousarray(y, dtype=float).reshape(len(times), -1) for y in ys]
+        self._table = np.hstack(self._batch)   # the same rows as one array, for the C loop
+        self._rows = None   # the rows as tuples of outputs: made when a Python refresh reads them
         self._row_t = times.tolist()  # floats: compared with the master's t at every step
         self._i = 0
         return True
@@ -372,10 +375,10 @@ class PythonBlock(Block):
     def get_state(self) -> Any:
         """The explicit state x (a copy), the held inputs and the position in a batch of outputs;
         a subclass that keeps other state between steps must extend this."""
-        return (self.x.copy(), self.u, self._i, self._rows, self._row_t)
+        return (self.x.copy(), self.u, self._i, self._rows, self._row_t, self._batch, self._table)
 
     def set_state(self, state: Any) -> None:
-        x, self.u, self._i, self._rows, self._row_t = state
+        x, self.u, self._i, self._rows, self._row_t, self._batch, self._table = state
         self.x = x.copy()
 
     def needs_advance(self) -> bool:
@@ -390,7 +393,14 @@ class PythonBlock(Block):
         i = self._i
         if self._batched and (i < len(self._row_t) and self._row_t[i] == t or self._fill(t)):
             i = self._i
-            self._vals[self._out_slice] = self._rows[i]
+            rows = self._rows
+            if rows is None:
+                if self._c_rows:   # the compiled loop takes most rows: this one alone
+                    self._vals[self._out_slice] = [y[i] for y in self._batch]
+                    self._i = i + 1
+                    return
+                rows = self._rows = list(zip(*(list(y) for y in self._batch)))
+            self._vals[self._out_slice] = rows[i]
             self._i = i + 1
         elif self._has_state:
             self._vals[self._out_slice] = self.output(t, self.x, self.u)
@@ -413,11 +423,8 @@ class PythonBlock(Block):
             i = self._i
             if not (self._batched and (i < len(self._row_t) and self._row_t[i] == t1 or self._fill(t1))):
                 return k
-            rows, table = self._table
-            if rows is not self._rows:       # a batch restored by set_state
-                table = np.array([np.concatenate(r) for r in self._rows])
-                self._table = (self._rows, table)
-            cell.value, counter.value = table.ctypes.data, self._i
+            cell.value, counter.value = self._table.ctypes.data, self._i
+            self._c_rows = True
             return r1 + (len(self._row_t) - self._i) * m - 1
 
         def after(k0: int, k1: int) -> None:

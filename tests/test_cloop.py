@@ -163,3 +163,22 @@ def test_check_says_which_loop_and_why(capsys):
     assert main(["check", str(ROOT / "scenarios/slotine_li_2link.toml"), "--set", "simulation.loop=fast"]) == 2
     err = capsys.readouterr().err
     assert "simulation.loop" in err and "'auto', 'python'" in err and "Traceback" not in err
+
+
+def test_a_master_without_recorder(fmu_cache):
+    """Master.run with no recorder (the API's bare use): the compiled loop ends where the Python
+    loop does, with the same state."""
+    from cosim import fmu_build
+    from cosim.fmu import FMUBlock
+    from cosim.master import Master
+
+    path = fmu_build.resolve("slotine_li_2link", 2)
+    out = {}
+    for loop in ("python", "auto"):
+        m = Master([FMUBlock("robot", path)], [], 1e-3, constants={("robot", "tau"): [0.1, -0.1]})
+        m.loop = loop
+        stats = m.run(2.345)
+        assert stats.status == "completed" and stats.steps == 2345
+        out[loop] = (m.vals[m.slot[("robot", "q")]].copy(), m._c_refusal)
+    assert out["python"][1] == "simulation.loop is 'python'" and out["auto"][1] is None
+    assert np.array_equal(out["python"][0], out["auto"][0])

@@ -219,6 +219,7 @@ class Run:
         if k >= pause:
             return
         next_progress = min(due, pause)
+        rec_stop = 0
         if recorder is not None:
             rec_times, rec_packed = recorder.times, recorder.packed
             rec_stop = recorder.stop
