@@ -115,6 +115,55 @@ def test_a_component_connector_unit_does_not_change_what_its_fmu_reads(tmp_path,
     assert e.field == "component b, connector u[1]" and "'kg'" in e.reason and "'V'" in e.reason
 
 
+def units_by_name(tmp: Path, motor: Path, joint: Path, suppress: bool = True) -> Path:
+    """Units that no ssd:Units defines, read from their names as a scenario's ports are: a (12 V)
+    drives sub's connector ang in deg (the V -> deg conversion suppressed: 12 deg), which drives
+    the flexible joint's q[1] in rad; its tau_link[1] in N.m drives sub's connector tl in mN.m,
+    read as volts by b.u[1] (suppressed again). With K[1] = 1 and d = 0, tau_link = q_m - q."""
+    motor_ports = X.connectors(("u[1]", "input"), ("u_a[1]", "output"))
+    a = X.component("a", "resources/dc_motor.fmu", motor_ports, X.bindings(X.binding({"u[1]": 12.0})))
+    b = X.component("b", "resources/dc_motor.fmu", motor_ports)
+    j = X.component("j", "resources/joint.fmu",
+                    X.connectors(("q[1]", "input"), ("tau_link[1]", "output"), ("q_m[1]", "output"),
+                                 ("K[1]", "parameter")), X.bindings(X.binding({"K[1]": 1.0})))
+    sub = X.system("sub", [j], [X.connection("ang", "j.q[1]"), X.connection("j.tau_link[1]", "tl")],
+                   conns=X.connectors(("ang", "input", "deg"), ("tl", "output", "mN.m")))
+    top = X.system("top", [a, sub, b], [X.connection("a.u_a[1]", "sub.ang", suppress=suppress),
+                                        X.connection("sub.tl", "b.u[1]", suppress=True)])
+    return X.write(tmp / f"byname{int(suppress)}", X.ssd(top, stop=0.005, step=1e-3),
+                   {"dc_motor.fmu": motor, "joint.fmu": joint})
+
+
+def test_units_no_ssd_defines_are_read_from_their_names(tmp_path, motor_fmu):
+    """deg into rad and N.m into mN.m convert (the SSD defines neither, nor do the FMUs: read as
+    cosim.units reads a port's unit); V into deg is still refused, naming both connectors."""
+    joint = build("flexible_joint", fmi_version=2)
+    r = cosim.run(units_by_name(tmp_path, motor_fmu, joint), log=False)
+    assert r.ok and len(r.time) == 6
+    tau, q_m = r["sub/j.tau_link"][:, 0], r["sub/j.q_m"][:, 0]
+    np.testing.assert_allclose(tau, q_m - 12.0 * np.pi / 180, rtol=1e-12)      # q = 12 deg in rad
+    assert np.ptp(q_m) > 1e-6                                                  # the joint moved
+    np.testing.assert_allclose(r["b.u_a"][1:, 0], 1e3 * tau[:-1], rtol=1e-12)  # N.m -> mN.m
+    e = err_of(units_by_name(tmp_path, motor_fmu, joint, suppress=False))
+    assert e.field == "system top" and "a.u_a[1] -> sub.ang" in e.reason
+    assert "different dimensions" in e.reason and "'V'" in e.reason and "'deg' is rad" in e.reason
+
+
+def test_one_unit_name_defined_two_ways_is_read_by_each_files_definition(tmp_path, motor_fmu):
+    """The SSD defines 'V' as a millivolt, the dc_motor FMU as the volt: sub's connector vin is
+    in the SSD's V, sub/m.u[1] in the FMU's. 12 read as 12 SSD-V (the outer conversion
+    suppressed) are 0.012 FMU-V inside (were taken as one unit: 12)."""
+    m = X.component("m", "resources/dc_motor.fmu", X.connectors(("u[1]", "input"), ("u_a[1]", "output")))
+    sub = X.system("sub", [m], [X.connection("vin", "m.u[1]")], conns=X.connectors(("vin", "input", "V")))
+    a = X.component("a", "resources/dc_motor.fmu", X.connectors(("u_a[1]", "output")),
+                    X.bindings(X.binding({"u[1]": 12.0})))
+    top = X.system("top", [a, sub], [X.connection("a.u_a[1]", "sub.vin", suppress=True)])
+    milli = X.units(("V", {"kg": 1, "m": 2, "s": -3, "A": -1, "factor": 1e-3}))
+    r = cosim.run(X.write(tmp_path / "v", X.ssd(top, stop=0.003, step=1e-3, units=milli),
+                          {"dc_motor.fmu": motor_fmu}), log=False)
+    np.testing.assert_allclose(r["sub/m.u_a"][1:, 0], 12.0e-3, rtol=1e-15)
+
+
 def test_the_log_names_a_nested_fmu_by_its_path(tmp_path, motor_fmu):
     import rerun as rr
     res = cosim.run(nested(tmp_path, motor_fmu), out_dir=tmp_path / "log")
@@ -207,6 +256,7 @@ def test_refusals_by_name(tmp_path, motor_fmu, capsys):
     dim = X.ssd(X.system("top", [comp, b], [X.connection("b.tau[1]", "a.u[1]")]), stop=0.01)
     e = err_of(X.write(tmp_path / "dim", dim, fmus))
     assert "'N.m'" in e.reason and "'V'" in e.reason and "different dimensions" in e.reason
+    assert "b.tau[1] -> a.u[1]" in e.reason
     # a Model Exchange implementation of a CS-only FMU (the conformance tests' stepper: no
     # states; dc_motor has both interfaces), and a component that is not an FMU
     stepper = build("stepper", fmi_version=2, source_dir=ROOT / "tests/fmus/models/stepper")

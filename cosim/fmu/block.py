@@ -14,7 +14,8 @@ from ..block import Block, Port
 from ..errors import FMUError, FMUFileError, FMULoadError, ScenarioError
 from .calls import bind_fast_calls
 from .description import (_API2, _API3, _HEALTH, _INDEXED, _INT_TYPES, _REAL_TYPES, _STATUS2, _STATUS3,
-                          _annotated_optional, _checked, _size, _unit, _variable_size, experiment_of)
+                          _annotated_optional, _checked, _size, _unit, _variable_size, experiment_of,
+                          is_relative)
 
 
 class FMUBlock(Block):
@@ -200,8 +201,7 @@ class FMUBlock(Block):
 
     def relative_quantity(self, port: str, output: bool) -> bool:
         vs = self._port_vars.get(f"{'output' if output else 'input'}:{port}", [])
-        return bool(vs) and all(v.relativeQuantity if v.relativeQuantity is not None
-                                else bool(getattr(v.declaredType, "relativeQuantity", False)) for v in vs)
+        return bool(vs) and all(is_relative(v) for v in vs)
 
     def keep_start_values(self, names=None) -> None:
         """``inputs = "start"`` (``names`` None: every input) or ``inputs = { U = "start" }``: these

@@ -113,6 +113,14 @@ def _unit(v) -> str:
     return getattr(dt, "unit", None) or ""
 
 
+def is_relative(v) -> bool:
+    """FMI ``relativeQuantity`` of a variable, else of its declared type: a difference (10 degC
+    of change are 10 K), converted without the units' offsets."""
+    if getattr(v, "relativeQuantity", None) is not None:
+        return bool(v.relativeQuantity)
+    return bool(getattr(getattr(v, "declaredType", None), "relativeQuantity", False))
+
+
 def _variable_size(v) -> bool:
     return any(d.start is None for d in (getattr(v, "dimensions", None) or []))
 

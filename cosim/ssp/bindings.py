@@ -12,13 +12,14 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
+from ..units import UnitMismatch
 from .read import Source, err
-from .units import UnitDef, conversion
 
 
 def collect(ssd, src: Source, comps: dict, has_var: Callable[[str, str], bool],
-            var_unit: Callable[[str, str], str], defs: dict[str, UnitDef]) -> dict[str, dict[str, Any]]:
-    """{component path: {variable: value}}."""
+            units) -> dict[str, dict[str, Any]]:
+    """{component path: {variable: value}}; a Real value in its parameter's unit (the SSD's, or
+    read from its name) converted to its variable's (``units``: :class:`cosim.ssp.flatten.Units`)."""
     from fmpy.ssp.ssd import System as FS
     found: list[tuple[int, str, object, bool]] = []   # (depth, element path, binding, is a system)
 
@@ -54,12 +55,13 @@ def collect(ssd, src: Source, comps: dict, has_var: Callable[[str, str], bool],
                                    f"variable '{var}'", where)
                 value = _value(prm, src, where)
                 if prm.type == "Real":
-                    want = var_unit(comp, var)
-                    if prm.unit and want and prm.unit != want:
-                        conv = conversion(prm.unit, want, defs)
-                        if isinstance(conv, str):
-                            raise err(src, f"parameter '{prm.name}': {conv}", where)
-                        value = conv[0] * value + conv[1]
+                    want = units.of_var(comp, var)
+                    if prm.unit and want:
+                        try:
+                            a, c = units.convert((None, prm.unit), (comp, want), units.relative(comp, var))
+                        except UnitMismatch as exc:
+                            raise err(src, f"parameter '{prm.name}': {exc}", where) from None
+                        value = a * value + c
                     value = factor * value + offset
                 out[comp][var] = value
     return out

@@ -8,8 +8,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
+from .. import units as U
+from ..fmu.description import _unit, is_relative
 from .read import Extras, Source, err
-from .units import UnitDef, conversion, from_fmpy
 
 SOURCE_KINDS = ("output", "calculatedParameter")
 
@@ -76,23 +77,47 @@ def _resource(uri: str | None, src: Source, where: str) -> Path:
     return p
 
 
-def unit_defs(ssd, mds: dict[str, object]) -> dict[str, UnitDef]:
-    """The SSD's units, and the FMUs' where the SSD does not define a name."""
-    defs: dict[str, UnitDef] = {}
-    for md in mds.values():
-        for u in getattr(md, "unitDefinitions", None) or []:
-            defs.setdefault(u.name, from_fmpy(u))
-    for u in ssd.units:
-        defs[u.name] = from_fmpy(u)
-    return defs
+class Units:
+    """Where an SSP's unit names are defined: a connector's or a parameter's by the SSD's
+    ``ssd:Units``, an FMU variable's by its own FMU's UnitDefinitions (``Block.unit_of``); a name
+    that neither defines is read from its spelling (``deg``, ``mN.m``), as for a scenario's ports
+    (:mod:`cosim.units`). A unit is named by its scope, the component path or None for the SSD,
+    and its name: one name defined two ways in two files is converted by each file's definition,
+    as the master converts between two FMUs."""
+
+    def __init__(self, ssd, probes: dict):
+        self.ssd = {u.name: U.Unit(u.name, tuple(int(getattr(u, d, 0) or 0) for d in U.DIMS),
+                                   float(u.factor), float(u.offset)) for u in ssd.units}
+        self.probes = probes     # component path -> its FMU block (not instantiated)
+
+    def of_var(self, comp: str, var: str) -> str:
+        """An FMU variable's unit ("" for none)."""
+        v = self.probes[comp]._vars.get(var)
+        return _unit(v) if v is not None else ""
+
+    def relative(self, comp: str, var: str) -> bool:
+        """Whether an FMU variable is a difference (FMI relativeQuantity): converted without offsets."""
+        v = self.probes[comp]._vars.get(var)
+        return v is not None and is_relative(v)
+
+    def define(self, scope: str | None, name: str) -> U.Unit | None:
+        if scope is None:
+            return self.ssd.get(name) or U.parse(name)
+        return self.probes[scope].unit_of(name)
+
+    def convert(self, src: tuple[str | None, str], dst: tuple[str | None, str],
+                relative: bool = False) -> tuple[float, float]:
+        """(a, b) with value_dst = a value_src + b between two (scope, name) units; raises
+        :class:`cosim.units.UnitMismatch`."""
+        a, b = U.conversion(src[1], self.define(*src), dst[1], self.define(*dst))
+        return a, 0.0 if relative else b
 
 
 def drives(ssd, src: Source, ex: Extras, comps: dict[str, Component],
-           var_unit, defs: dict[str, UnitDef]) -> tuple[dict[tuple[str, str], Drive], dict[str, Drive]]:
+           units: Units) -> tuple[dict[tuple[str, str], Drive], dict[str, Drive]]:
     """{(component, input variable): Drive} for every FMU input a connection reaches (directly or
     through system connectors; a Drive from ("", connector) comes from an input of the top
-    system), and {output connector of the top system: Drive}; ``var_unit(component, variable)``
-    is the FMU variable's unit."""
+    system), and {output connector of the top system: Drive}."""
     from fmpy.ssp.ssd import System as FS
     kinds: dict[tuple[str, str], str] = {}      # (element path, connector) -> kind
     systems: dict[str, object] = {}
@@ -138,17 +163,21 @@ def drives(ssd, src: Source, ex: Extras, comps: dict[str, Component],
                 raise err(src, f"connector {'.'.join(x for x in d if x)} is driven twice", where)
             incoming[d] = (s, i, spath)
 
-    def unit(node: tuple[str, str]) -> str:
+    def unit(node: tuple[str, str]) -> tuple[str | None, str]:
+        """(scope, name) of a connector's unit (:class:`Units`)."""
         declared = ex.connector.get(node, (None, ""))[1]
         if node[0] not in comps:
-            return declared
+            return None, declared
         # an FMU reads and writes its variable in the variable's own unit, whatever its connector
         # says; the connector's unit counts where the FMU declares none
-        own = var_unit(node[0], node[1])
-        if own and declared and own != declared and isinstance(why := conversion(declared, own, defs), str):
-            raise err(src, f"the connector's unit and its FMU variable's disagree: {why}",
-                      f"component {node[0]}, connector {node[1]}")
-        return own or declared
+        own = units.of_var(node[0], node[1])
+        if own and declared:
+            try:
+                units.convert((None, declared), (node[0], own))
+            except U.UnitMismatch as exc:
+                raise err(src, f"the connector's unit and its FMU variable's disagree: {exc}",
+                          f"component {node[0]}, connector {node[1]}") from None
+        return (node[0], own) if own else (None, declared)
 
     def trace(node: tuple[str, str]) -> Drive:
         chain, cur = [], node
@@ -160,21 +189,24 @@ def drives(ssd, src: Source, ex: Extras, comps: dict[str, Component],
             raise err(src, f"connector {'.'.join(x for x in node if x)} is driven through a cycle of "
                            "connections")
         f, o = 1.0, 0.0
+        # a difference (relativeQuantity) at either FMU end: the units' offsets cancel
+        rel = any(n[0] in comps and units.relative(*n) for n in (cur, node))
         # A top connector is a port of the SSP as a scenario's component: the master converts
         # between the scenario's port and the FMU variable behind it (cosim.units), so its unit
         # takes no part here (it is not converted twice).
-        u = "" if cur[0] == "" else unit(cur)
+        u = (None, "") if cur[0] == "" else unit(cur)
         for s, d, i, spath in reversed(chain):   # in the direction of the flow
             factor, offset, suppress = ex.transform.get((spath, i), (1.0, 0.0, False))
-            ud = "" if d[0] == "" else unit(d)
-            if u and ud and u != ud and not suppress:
-                conv = conversion(u, ud, defs)
-                if isinstance(conv, str):
+            ud = (None, "") if d[0] == "" else unit(d)
+            if u[1] and ud[1] and not suppress:
+                try:
+                    a, b = units.convert(u, ud, rel)
+                except U.UnitMismatch as exc:
                     raise err(src, f"connection {'.'.join(x for x in s if x)} -> "
-                                   f"{'.'.join(x for x in d if x)}: {conv}",
-                              f"system {spath or ssd.system.name}")
-                f, o = conv[0] * f, conv[0] * o + conv[1]
-            u = ud or u
+                                   f"{'.'.join(x for x in d if x)}: {exc}",
+                              f"system {spath or ssd.system.name}") from None
+                f, o = a * f, a * o + b
+            u = ud if ud[1] else u
             f, o = factor * f, factor * o + offset
         driven = cur[0] in comps and kinds.get(cur) in SOURCE_KINDS
         # the top system's own input: a port of the SSP when it is one component of a scenario

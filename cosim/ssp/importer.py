@@ -17,7 +17,6 @@ from ..master import Connection
 from ..scenario import ComponentSpec, LoggingSpec, Scenario, attribute, option_sources
 from . import bindings, flatten
 from .read import err, extras, open_source, read_ssd, var_size
-from .units import of_variable
 
 START_SUFFIX = "~start"    # the constant block holding the start values of port P of C: "C~P~start"
 
@@ -94,10 +93,6 @@ def compose(src, prefix: str = "", external: bool = True) -> Composition:
                 off += var_size(v)
     variables = {p: b._vars for p, b in probes.items()}
 
-    def var_unit(comp: str, var: str) -> str:
-        v = variables[comp].get(var)
-        return of_variable(v) if v is not None else ""
-
     for p, c in comps.items():
         for con in c.obj.connectors:
             v = variables[p].get(con.name)
@@ -115,9 +110,9 @@ def compose(src, prefix: str = "", external: bool = True) -> Composition:
                 raise err(src, f"variable '{con.name}' cannot be a port: "
                                f"{probes[p].ignored.get(con.name, 'not a number')}", where)
 
-    defs = flatten.unit_defs(ssd, {p: b.md for p, b in probes.items()})
-    drives, top = flatten.drives(ssd, src, ex, comps, var_unit, defs)
-    values = bindings.collect(ssd, src, comps, lambda c, v: v in variables[c], var_unit, defs)
+    units = flatten.Units(ssd, probes)
+    drives, top = flatten.drives(ssd, src, ex, comps, units)
+    values = bindings.collect(ssd, src, comps, lambda c, v: v in variables[c], units)
     for p, vals in values.items():
         for var in vals:
             if (n := var_size(variables[p][var])) != 1:
