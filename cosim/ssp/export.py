@@ -22,12 +22,8 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 from ..errors import ScenarioError, UserError
-from .read import NS, SSD, STEP_ANNOTATION, STEP_NS, var_size
-
-_TYPES = {"Real": "Real", "Float64": "Real", "Float32": "Real", "Integer": "Integer", "Int32": "Integer",
-          "Int8": "Integer", "Int16": "Integer", "Int64": "Integer", "UInt8": "Integer", "UInt16": "Integer",
-          "UInt32": "Integer", "UInt64": "Integer", "Boolean": "Boolean", "String": "String"}
-
+from ..fmu.description import _unit
+from .read import NS, SSD, STEP_ANNOTATION, STEP_NS, family, var_size
 
 def export(scenario_path, out, *, fmus_only: bool = False) -> Path:
     """Write the SSP of the scenario file to ``out`` (an .ssp path); returns it."""
@@ -184,15 +180,22 @@ def _resource_names(files: dict[str, Path]) -> dict[str, str]:
     return out
 
 
+def _type(v) -> str:
+    """The SSP type written for an FMU variable: Real, Integer, Boolean or String (an
+    enumeration's value is written as a number)."""
+    t = family(v.type)
+    return t if t in ("Integer", "Boolean", "String") else "Real"
+
+
 def _connector(name: str, kind: str, v) -> str:
-    t = _TYPES.get(v.type, "Real")
-    unit = getattr(v, "unit", None) or getattr(getattr(v, "declaredType", None), "unit", None)
+    t = _type(v)
+    unit = _unit(v)
     u = f" unit={quoteattr(unit)}" if unit and t == "Real" else ""
     return f'<ssd:Connector name={quoteattr(name)} kind="{kind}"><ssc:{t}{u}/></ssd:Connector>'
 
 
 def _parameter(name: str, v, x) -> str:
-    t = _TYPES.get(v.type, "Real")
+    t = _type(v)
     if t == "Boolean":
         val = "true" if x else "false"
     elif t == "Integer":

@@ -16,7 +16,7 @@ from ..errors import FMUFileError, ScenarioError, UserError
 from ..master import Connection
 from ..scenario import ComponentSpec, LoggingSpec, Scenario, attribute, option_sources
 from . import bindings, flatten
-from .read import err, extras, open_source, read_ssd, var_size
+from .read import err, extras, family, open_source, read_ssd, var_size
 
 START_SUFFIX = "~start"    # the constant block holding the start values of port P of C: "C~P~start"
 
@@ -104,7 +104,7 @@ def compose(src, prefix: str = "", external: bool = True) -> Composition:
                 raise err(src, f"connector kind '{con.kind}' but the FMU variable has causality "
                                f"'{v.causality}'", where)
             typ = ex.connector.get((p, con.name), (None, ""))[0]
-            if typ is not None and typ != _family(v.type):
+            if typ is not None and typ != family(v.type):
                 raise err(src, f"connector type {typ} but the FMU variable is of type {v.type}", where)
             if con.kind in ("input", "output") and con.name not in layout[p]:
                 raise err(src, f"variable '{con.name}' cannot be a port: "
@@ -204,15 +204,6 @@ def compose(src, prefix: str = "", external: bool = True) -> Composition:
                            f"start values of its input; rename it")
     out.specs += starts_blocks
     return out
-
-
-def _family(fmi_type: str) -> str:
-    """The SSP 1.0 connector type of an FMI 2.0 or 3.0 variable type (Float64 -> Real, UInt8 -> Integer)."""
-    if fmi_type.startswith("Float"):
-        return "Real"
-    if fmi_type.startswith(("Int", "UInt")):
-        return "Integer"
-    return fmi_type
 
 
 def _start(v, n: int) -> Any:

@@ -29,6 +29,16 @@ STEP_NS = "urn:cosim:simulation"
 TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration", "Binary")
 
 
+def family(fmi_type: str) -> str:
+    """The SSP 1.0 type of an FMI 2.0 or 3.0 variable type: Float64 -> Real, UInt8 -> Integer;
+    Boolean, String, Enumeration, Binary as they are."""
+    if fmi_type.startswith("Float"):
+        return "Real"
+    if fmi_type.startswith(("Int", "UInt")):
+        return "Integer"
+    return fmi_type
+
+
 def var_size(v) -> int | None:
     """The elements of an fmpy model variable (an FMI 3.0 array: the product of its dimensions),
     None for a variable-size array (a dimension given by a structural parameter)."""
