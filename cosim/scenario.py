@@ -502,24 +502,27 @@ def _component(name: str, where: str, tbl: Any, path: Path, f: str) -> Component
         raise _err(f"interface must be \"co_simulation\" or \"model_exchange\", got {interface!r}",
                    f, f"{where}.interface")
     me = {k: tbl[k] for k in ME_KEYS if k in tbl}
-    if me.get("solver", "rk4") not in ("rk4", "cvode"):
-        raise _err(f"solver must be \"rk4\" (fixed step, n_substeps a step) or \"cvode\" (rtol, atol), "
-                   f"got {me['solver']!r}", f, f"{where}.solver")
-    n_sub = me.get("n_substeps", 1)
-    if isinstance(n_sub, bool) or not isinstance(n_sub, int) or not 1 <= n_sub <= 1_000_000:
-        raise _err(f"n_substeps must be a whole number from 1 to 1000000 (RK4 steps a communication "
-                   f"step), got {n_sub!r}", f, f"{where}.n_substeps")
-    for k in ("rtol", "atol"):
-        v = me.get(k, 1e-6)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < 1:
-            raise _err(f"{k} must be a number between 0 and 1 (CVODE's {'relative' if k == 'rtol' else 'absolute'} "
-                       f"tolerance), got {v!r}", f, f"{where}.{k}")
-    if me.get("solver", "rk4") == "rk4":
+    if me:   # the keys given, with the ME block's own defaults for the rest (cosim.fmu.me.DEFAULTS)
+        from .fmu.me import DEFAULTS as ME_DEFAULTS
+        solver = me.get("solver", ME_DEFAULTS["solver"])
+        if solver not in ("rk4", "cvode"):
+            raise _err(f"solver must be \"rk4\" (fixed step, n_substeps a step) or \"cvode\" (rtol, atol), "
+                       f"got {me['solver']!r}", f, f"{where}.solver")
+        n_sub = me.get("n_substeps", ME_DEFAULTS["n_substeps"])
+        if isinstance(n_sub, bool) or not isinstance(n_sub, int) or not 1 <= n_sub <= 1_000_000:
+            raise _err(f"n_substeps must be a whole number from 1 to 1000000 (RK4 steps a communication "
+                       f"step), got {n_sub!r}", f, f"{where}.n_substeps")
         for k in ("rtol", "atol"):
-            if k in me:
-                raise _err(f"'{k}' applies to solver = \"cvode\" (the solver is rk4)", f, f"{where}.{k}")
-    elif "n_substeps" in me:
-        raise _err("'n_substeps' applies to solver = \"rk4\" (the solver is cvode)", f, f"{where}.n_substeps")
+            v = me.get(k, ME_DEFAULTS[k])
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < 1):
+                raise _err(f"{k} must be a number between 0 and 1 (CVODE's {'relative' if k == 'rtol' else 'absolute'} "
+                           f"tolerance), got {v!r}", f, f"{where}.{k}")
+        if solver == "rk4":
+            for k in ("rtol", "atol"):
+                if k in me:
+                    raise _err(f"'{k}' applies to solver = \"cvode\" (the solver is rk4)", f, f"{where}.{k}")
+        elif "n_substeps" in me:
+            raise _err("'n_substeps' applies to solver = \"rk4\" (the solver is cvode)", f, f"{where}.n_substeps")
     if interface == "co_simulation" and me:
         k = next(iter(me))
         raise _err(f"'{k}' applies to Model Exchange (interface = \"model_exchange\")", f, f"{where}.{k}")
@@ -679,14 +682,20 @@ def _fmu_defaults(comps: list[ComponentSpec], file: str) -> dict[str, tuple[floa
     return out
 
 
-def _runs_as_me(spec: ComponentSpec, path, file: str) -> bool:
-    """Model Exchange when the entry says so, or when the FMU has no Co-Simulation interface (an
-    FMU with both runs as CS by default); the ME keys of an FMU run as CS are refused by name."""
-    if spec.interface == "model_exchange":
-        return True
+def runs_as_me(interface: str | None, path) -> bool:
+    """Model Exchange when ``interface`` says so, or, without one (None; an SSP's implementation
+    "any"), when the FMU has no Co-Simulation interface: an FMU with both runs as CS by default.
+    The one rule of scenario files and SSPs."""
+    if interface is not None:
+        return interface == "model_exchange"
     from .fmu import read_description
     md = read_description(Path(path))
-    if spec.interface is None and md.coSimulation is None and md.modelExchange is not None:
+    return md.coSimulation is None and md.modelExchange is not None
+
+
+def _runs_as_me(spec: ComponentSpec, path, file: str) -> bool:
+    """:func:`runs_as_me` for a component; the ME keys of an FMU run as CS are refused by name."""
+    if runs_as_me(spec.interface, path):
         return True
     if spec.me:
         k = next(iter(spec.me))

@@ -36,10 +36,14 @@ from .calls import _RK4Call, _rk4_library, bind_me_fast_advance
 from .description import _HEALTH, _REAL_TYPES, _STATUS2, _STATUS3
 
 SOLVERS = ("rk4", "cvode")
+# The integration settings an ME block takes when a scenario leaves them out (the one place:
+# MEBlock, integration_text and the scenario's checks read them here). atol None: rtol times
+# each state's nominal, as fmpy's CVodeSolver.
+DEFAULTS: dict[str, Any] = {"solver": "rk4", "n_substeps": 10, "rtol": 1e-6, "atol": None}
 
 
-def integration_text(solver: str = "rk4", n_substeps: int = 10, rtol: float = 1e-6,
-                     atol: float | None = None, **_: Any) -> str:
+def integration_text(solver: str = DEFAULTS["solver"], n_substeps: int = DEFAULTS["n_substeps"],
+                     rtol: float = DEFAULTS["rtol"], atol: float | None = DEFAULTS["atol"], **_: Any) -> str:
     """How the master integrates an ME block, for ``cosim check``."""
     if solver == "rk4":
         return f"Model Exchange, RK4 in {n_substeps} substep{'s' if n_substeps != 1 else ''} a step"
@@ -60,9 +64,9 @@ class MEBlock(FMUBlock):
     # (the tests compare the two)
     c_rk4: bool = True
 
-    def __init__(self, name: str, path: str | Path, *, solver: str = "rk4", n_substeps: int = 10,
-                 rtol: float = 1e-6, atol: float | None = None, event_tol: float = 1e-12,
-                 **kw: Any) -> None:
+    def __init__(self, name: str, path: str | Path, *, solver: str = DEFAULTS["solver"],
+                 n_substeps: int = DEFAULTS["n_substeps"], rtol: float = DEFAULTS["rtol"],
+                 atol: float | None = DEFAULTS["atol"], event_tol: float = 1e-12, **kw: Any) -> None:
         super().__init__(name, path, **kw)
         v2 = self.fmi_version == 2
         # the FMI functions of the two versions that this block names (calls and messages)

@@ -14,10 +14,12 @@ from typing import Any
 from .. import limits
 from ..errors import FMUFileError, ScenarioError, UserError
 from ..master import Connection
-from ..scenario import ComponentSpec, LoggingSpec, Scenario, attribute, option_sources
+from ..scenario import ComponentSpec, LoggingSpec, Scenario, attribute, option_sources, runs_as_me
 from . import bindings, flatten
 from .read import err, extras, family, open_source, read_ssd, var_size
 
+# an SSD component's implementation as a scenario's interface ("any": None, CS when the FMU has it)
+_INTERFACES = {"ModelExchange": "model_exchange", "CoSimulation": "co_simulation"}
 START_SUFFIX = "~start"    # the constant block holding the start values of port P of C: "C~P~start"
 
 
@@ -66,14 +68,13 @@ def compose(src, prefix: str = "", external: bool = True) -> Composition:
     ssd = read_ssd(src)
     ex = extras(src)
     comps = flatten.components(ssd, src, ex)
-    from ..fmu import FMUBlock, read_description
+    from ..fmu import FMUBlock
     from ..fmu.me import MEBlock
     probes: dict[str, FMUBlock] = {}
     me: set[str] = set()   # the components run as Model Exchange: as the SSD says, or ME only
     for p, c in comps.items():
         try:   # the block's own port layout (not instantiated: nothing is loaded yet)
-            if c.implementation == "ModelExchange" or (
-                    c.implementation == "any" and read_description(c.fmu).coSimulation is None):
+            if runs_as_me(_INTERFACES.get(c.implementation), c.fmu):
                 me.add(p)
             cls = MEBlock if p in me else FMUBlock
             probes[p] = cls(prefix + p, c.fmu, where=f"component {p}", file=src.file)

@@ -361,7 +361,8 @@ def test_ssp_components_run_as_model_exchange_as_the_ssd_says(me, tmp_path):
 @pytest.mark.parametrize("extra, line", [("", "Model Exchange, RK4 in 10 substeps a step"),
                                          ('solver = "cvode"\nrtol = 1e-8', "Model Exchange, CVODE, rtol 1e-08, "
                                           "atol rtol times each state's nominal"),
-                                         ('n_substeps = 3\nisolate = true', "Model Exchange, RK4 in 3 substeps")])
+                                         ('n_substeps = 3\nisolate = true', "Model Exchange, RK4 in 3 substeps"),
+                                         ("isolate = true", "Model Exchange, RK4 in 10 substeps a step")])
 def test_check_says_how_the_master_integrates_an_me_fmu(me, tmp_path, capsys, extra, line):
     from cosim import cli
     assert cli.main(["check", str(scenario(tmp_path, me["bouncing_ball"], 1.0, 0.01, name="ball", extra=extra))]) == 0
@@ -396,3 +397,19 @@ def test_a_discard_inside_cvode_ends_the_run_naming_the_call_not_silently(me, tm
         cosim.run(p, log=False)
     msg = str(exc.value)
     assert f"fmi{me['v']}SetContinuousStates returned fmi{me['v']}Discard" in msg and "still refused with 64" in msg
+
+
+def test_an_me_component_without_me_keys_takes_the_me_blocks_defaults(me, tmp_path):
+    """One source of the defaults (cosim.fmu.me.DEFAULTS): the scenario checks the keys it is
+    given against them (a cvode solver without atol is fine: atol None, rtol times each state's
+    nominal) and the block built from a component without keys runs on them."""
+    from cosim.fmu.me import DEFAULTS
+    from cosim.scenario import build_block, load
+    assert DEFAULTS == {"solver": "rk4", "n_substeps": 10, "rtol": 1e-6, "atol": None}
+    for extra, want in (("", ("rk4", 10, 1e-6, None)), ('solver = "cvode"', ("cvode", 10, 1e-6, None))):
+        scn = load(scenario(tmp_path, me["bouncing_ball"], 1.0, 0.01, name="ball", extra=extra))
+        b = build_block(scn.components[0], scn.file)
+        try:
+            assert isinstance(b, MEBlock) and (b.solver, b.n_substeps, b.rtol, b.atol) == want
+        finally:
+            b.close()
