@@ -40,6 +40,9 @@ SOLVERS = ("rk4", "cvode")
 # MEBlock, integration_text and the scenario's checks read them here). atol None: rtol times
 # each state's nominal, as fmpy's CVodeSolver.
 DEFAULTS: dict[str, Any] = {"solver": "rk4", "n_substeps": 10, "rtol": 1e-6, "atol": None}
+# MEBlock.events keeps the first MAX_EVENTS events (a long run with a time event a step would
+# grow it without bound); n_events counts them all.
+MAX_EVENTS = 1000
 
 
 def integration_text(solver: str = DEFAULTS["solver"], n_substeps: int = DEFAULTS["n_substeps"],
@@ -56,7 +59,10 @@ _NO_INPUT = type("_NoInput", (), {"apply": staticmethod(lambda *args, **kw: None
 
 
 class MEBlock(FMUBlock):
-    """An FMI 2.0 or 3.0 Model Exchange FMU as a block (see the module's docstring)."""
+    """An FMI 2.0 or 3.0 Model Exchange FMU as a block (see the module's docstring).
+
+    ``events``: the first :data:`MAX_EVENTS` (1000) events of the run, as (time, "time" | "state"
+    | "step" | "input"); ``n_events``: how many there were, all counted."""
 
     interface = "model_exchange"
     one_call_step = False   # the C step helper makes fmi2DoStep calls; ME has none
@@ -85,7 +91,8 @@ class MEBlock(FMUBlock):
         self.nx = int(self.md.numberOfContinuousStates)
         self.nz = int(self.md.numberOfEventIndicators)
         self.needs_step_call = bool(self._iface.needsCompletedIntegratorStep)
-        self.events: list[tuple[float, str]] = []   # (time, "time" | "state" | "step" | "input")
+        self.events: list[tuple[float, str]] = []   # the first MAX_EVENTS (see the class)
+        self.n_events = 0
         self._x = np.zeros(self.nx)
         self._dx = np.zeros(self.nx)
         self._z = np.zeros(self.nz)
@@ -210,7 +217,9 @@ class MEBlock(FMUBlock):
         try:
             if enter:
                 fmu.enterEventMode()
-                self.events.append((t, why))
+                self.n_events += 1
+                if len(self.events) < MAX_EVENTS:
+                    self.events.append((t, why))
             fn = self._fn["update"]
             needed = True
             for _ in range(1000):
@@ -465,7 +474,7 @@ class MEBlock(FMUBlock):
         # CVODE restarts here, in the run that saved as in the one restored: a replay from this
         # state (the master's rollback) gives the same numbers
         self._cvode_stale = True
-        return self._zpos.copy(), self._next_event, len(self.events)
+        return self._zpos.copy(), self._next_event, self.n_events
 
     def get_state(self):
         return super().get_state(), self._me_extras()
@@ -474,6 +483,7 @@ class MEBlock(FMUBlock):
         fmu_state, (zpos, next_event, n_events) = state
         super().set_state(fmu_state)
         self._zpos, self._next_event = zpos.copy(), next_event
+        self.n_events = n_events
         del self.events[n_events:]
         self._read_x()
         self._cvode_stale = True

@@ -137,6 +137,35 @@ def test_stair_steps_at_its_time_events_between_communication_points(me, solver)
     assert np.array_equal(ref["y"], rows[:, 0])
 
 
+def test_the_event_list_keeps_the_first_thousand_and_counts_them_all(me):
+    """A time event every 0.37 ms over 0.5 s: 1351 events; events keeps the first MAX_EVENTS (1000),
+    exactly at k period, n_events counts all, the output still steps at each, and a restored
+    state takes its count back."""
+    from cosim.fmu import me as me_mod
+    period, step = 0.37e-3, 0.01
+    b = MEBlock("stair", me["stair"], params={"period": period})
+    vals = [np.zeros(1)]
+    b.bind(vals, [], [0])
+    b.comm_step = step
+    b.start(0.0)
+    b.finish_start(0.0)
+    try:
+        for k in range(50):
+            if k == 40:
+                saved, at = b.get_state(), b.n_events
+            b.io(k * step)
+            b.advance(k * step, step)
+            b.refresh((k + 1) * step)
+        assert vals[0][0] == np.floor(0.5 / period + 1e-9) == 1351
+        assert me_mod.MAX_EVENTS == 1000 and len(b.events) == 1000
+        assert b.n_events == 1351                # one event a stair step
+        assert [t for t, _ in b.events] == [k * period for k in range(1, 1001)]
+        b.set_state(saved)
+        assert b.n_events == at == np.floor(0.4 / period + 1e-9) and len(b.events) == 1000
+    finally:
+        b.close()
+
+
 def test_a_terminate_request_ends_the_run_as_a_result_naming_block_function_and_time(me, tmp_path):
     r = cosim.run(scenario(tmp_path, me["stair"], 10.0, 0.1, name="stair",
                            extra="params = { period = 0.37, stop_at = 20 }"), log=False)
