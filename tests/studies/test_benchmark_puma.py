@@ -57,6 +57,29 @@ def test_the_sampled_joint_loop_is_stable_below_a_h_2_and_the_wrist_is_far_beyon
     assert [sampled_joint(a / H) > 1 for a in ah] == [False] * 3 + [True] * 3
     # with gains = "inertia" the same number is a bandwidth: K_D h / D_ii = 0.1 on every joint
     assert sampled_joint(100.0) < 1
+    # the real arm, exact model, no adaptation, started 0.01 rad off on every joint: at the
+    # absolute K_D = 100 the wrist's radius of hundreds a step diverges it within ten steps;
+    # as a bandwidth every joint's r = e' + Lambda e decays (100/s alone would leave e^-5 =
+    # 0.7 % after 50 ms; D's coupling slows the wrist, to 2 % at most)
+    bad = offset_run(0.05, gains="absolute")
+    assert bad.status == "diverged" and bad.time[-1] < 10 * H, bad.message
+    good = offset_run(0.05, gains="inertia")
+    assert good.status == "completed", good.message
+    r = np.abs(good["robot.dq"] - good["reference.dq_d"] + 20.0 * (good["robot.q"] - good["reference.q_d"]))
+    np.testing.assert_allclose(r[0], 0.2, rtol=1e-9)        # Lambda e(0) = 20 x 0.01
+    assert np.all(r[-1] < 0.02 * r[0]), r[-1] / r[0]
+    assert np.all(r.max(axis=0) < 1.1 * r[0])               # no growth past the coupling's first kick
+
+
+def offset_run(t_end: float, **params) -> cosim.Result:
+    """Slotine-Li with the exact model and no adaptation on the rigid Puma, the arm starting
+    0.01 rad off the reference on every joint."""
+    theta = list(map(float, dynamics_model("puma560").theta))
+    base = tomllib.loads(RIGID.read_text())
+    ov = {**bm.law_case("slotine_li", base, "puma560"), "simulation.t_end": t_end,
+          "components.robot.params.q0": list(map(float, Q0 + 0.01))}
+    ov["controller.params"] = {**ov["controller.params"], "Gamma_inv": 0.0, "theta_hat0": theta, **params}
+    return cosim.run(RIGID, log=False, overrides=ov)
 
 
 @pytest.mark.parametrize("factor, status", [(0.9, "completed"), (1.1, "diverged")])
