@@ -11,7 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import cosim.plants as plants    # registers the plant blocks and the project FMUs' checks
 from cosim import registry, scenario
+from cosim.cbuild import FMUS_DIR
 from cosim.errors import ScenarioError
 
 from blocks import Gain
@@ -78,3 +80,56 @@ def test_the_scenario_loader_names_no_plant():
     names = [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
     names += [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
     assert not [m for m in names if "plants" in m.split(".")], names
+
+
+# ---------- every plant's hook, found from what cosim.plants registers ----------
+
+#: the plant block types cosim.plants registers (none has a check of its own: the Params dataclass
+#: and the constructor check them)
+PLANT_BLOCKS = sorted(n for n, c in registry._REGISTRY.items() if c.__module__.startswith(plants.__name__ + "."))
+#: each project FMU that a check of cosim.plants applies to: (robot, params it must refuse, the
+#: field named, the message)
+FMU_BAD = {
+    "dc_motor": (None, {"L_a": -1.0}, "L_a", "expected finite numbers >= 0"),
+    "flexible_arm": ("planar3", {"J": [0.1, 0.0, 0.1]}, "J", "expected finite numbers > 0"),
+    "flexible_joint": (None, {"B": [1.0, -1.0]}, "B", "expected finite numbers >= 0"),
+    "serial_arm": ("puma560", {"F_c": [1.0, 2.0]}, "F_c", "must have 6 entries (one per joint), got 2"),
+    "slotine_li_2link": (None, {"friction": "coulomb"}, "friction", "must be one of static, lugre"),
+}
+
+
+def _fmu_scenario(tmp_path: Path, model: str, robot: str | None, params: dict) -> Path:
+    p = tmp_path / f"{model}.toml"
+    body = ", ".join(f"{k} = {v!r}".replace("'", '"') for k, v in params.items())
+    p.write_text(f'[simulation]\nt_end = 0.01\nstep = 1e-3\n[components.p]\nfmu = "{model}"\n'
+                 + (f'robot = "{robot}"\n' if robot else "") + f"params = {{ {body} }}\n")
+    return p
+
+
+def test_every_project_fmu_a_plant_checks_has_a_case_here():
+    models = sorted(d.name for d in FMUS_DIR.iterdir()
+                    if any((d / n).is_file() for n in ("model.toml", "model_template.toml")))
+    checked = {m for m in models if any(applies(m) for applies, _ in registry._FMU_CHECKS)}
+    assert checked == set(FMU_BAD), checked
+    assert {"dc_motor", "flexible_joint", "serial_arm", "slotine_li_2link"} <= set(PLANT_BLOCKS)
+
+
+@pytest.mark.parametrize("model", sorted(FMU_BAD))
+def test_each_project_fmus_check_refuses_through_the_loader_naming_the_field(tmp_path, model):
+    robot, bad, field, message = FMU_BAD[model]
+    with pytest.raises(ScenarioError) as exc:
+        scenario.load(_fmu_scenario(tmp_path, model, robot, bad))
+    assert exc.value.file == str(tmp_path / f"{model}.toml")
+    assert exc.value.field == f"components.p.params.{field}" and message in str(exc.value)
+    # the FMU's defaults pass, unchanged
+    assert registry.check_params("fmu", model, {}, robot) == {}
+
+
+@pytest.mark.parametrize("name", PLANT_BLOCKS)
+def test_each_plant_blocks_hook_returns_the_params_it_is_built_with(name):
+    cls = registry.get(name)
+    robot = "puma560" if name == "serial_arm" else None
+    given = {"robot": robot} if robot else {}
+    out = registry.check_params("block", name, given, robot)
+    assert out == given
+    assert cls("p", cls.Params(**out)).outputs     # and the block builds from them
