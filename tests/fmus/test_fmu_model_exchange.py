@@ -16,6 +16,7 @@ from pathlib import Path
 import fmpy
 import numpy as np
 import pytest
+from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Model, FMU2Slave
 from fmpy.fmi3 import FMU3Model
 from fmpy.validation import validate_fmu
@@ -237,10 +238,13 @@ def test_elastic_derivatives_are_eqs_116_117(fmus):
     joint.close()
 
 
-def test_motor_as_model_exchange_refuses_what_its_derivative_cannot_express(fmus):
-    for bad in ({"L_a[2]": 0.0}, {"i_max[1]": 5.0}):
-        with pytest.raises(Exception):
+def test_motor_as_model_exchange_refuses_what_its_derivative_cannot_express(fmus, capfd):
+    for bad, motor in (({"L_a[2]": 0.0}, "motor 2: L_a = 0, i_max = 0"),
+                       ({"i_max[1]": 5.0}, "motor 1: L_a = 0.00033, i_max = 5")):
+        with pytest.raises(FMICallException, match=r"^fmi2ExitInitializationMode failed with status 3 \(error\)"):
             Handle(fmus["dc_motor"], start=bad)
+        # the FMU's log says which motor and why
+        assert f"{motor}; as Model Exchange this FMU needs L_a > 0 and i_max = 0" in capfd.readouterr().out
     Handle(fmus["dc_motor"], FMU2Slave, start={"L_a[2]": 0.0, "i_max[1]": 5.0}).close()  # CS takes both
 
 
@@ -335,11 +339,12 @@ def test_model_exchange_state_get_set_rolls_back(fmus):
     h.close()
 
 
-def test_a_state_that_is_not_finite_ends_the_integrator_step(fmus):
+def test_a_state_that_is_not_finite_ends_the_integrator_step(fmus, capfd):
     h = Handle(fmus["slotine_li_2link"], start=ARM_START)
     h.fmu.setContinuousStates(_ptr(np.array([0.0, 0.0, math.inf, 0.0, 0.0, 0.0])), h.nx)
-    with pytest.raises(Exception):
+    with pytest.raises(FMICallException, match=r"^fmi2CompletedIntegratorStep failed with status 3 \(error\)"):
         h.fmu.completedIntegratorStep()
+    assert "fmi2CompletedIntegratorStep: state 3 is not finite at t = 0" in capfd.readouterr().out
     h.fmu.freeInstance()
 
 
