@@ -117,7 +117,7 @@ int law_run(const law_block *b, double t)
 int law_update_terms(const law_ctx *c, const double **theta_hat, const double **rho)
 {
     law_update *up = c->upd;
-    if (!up) return 0;
+    if (!up || !up->Gamma_P) return 0;                 /* only the PI update reads rho again */
     if (up->theta_I) {                                 /* the proportional-integral second call */
         *theta_hat = up->theta_I;
         *rho = up->rho;
@@ -172,8 +172,7 @@ void law_rate(const law_ctx *c, const double *theta_hat, const double *rho, cons
             rate[j] = 0.0;
 }
 
-void law_adaptive_end(const law_ctx *c, const double *tau, const double *theta_hat, double V_err,
-                      const double *rho, const double *err, double *y, double *dx)
+void law_adaptive_y(const law_ctx *c, const double *tau, const double *theta_hat, double V_err, double *y)
 {
     const int n = c->n, p = c->p;
     double tt[LAW_MAX_P], Gtt[LAW_MAX_P];
@@ -182,6 +181,12 @@ void law_adaptive_end(const law_ctx *c, const double *tau, const double *theta_h
     for (int i = 0; i < p; i++) tt[i] = theta_hat[i] - c->theta[i];
     law_matvec(p, p, c->Gamma, tt, Gtt);
     y[n + p] = V_err + c->V_theta_scale * law_dot(p, tt, Gtt);
+}
+
+void law_adaptive_end(const law_ctx *c, const double *tau, const double *theta_hat, double V_err,
+                      const double *rho, const double *err, double *y, double *dx)
+{
+    law_adaptive_y(c, tau, theta_hat, V_err, y);
     const double *th = theta_hat;
     law_update_terms(c, &th, &rho);
     law_rate(c, th, rho, err, c->Gamma_inv, dx);

@@ -151,10 +151,13 @@ void law_rate(const law_ctx *c, const double *theta_hat, const double *rho, cons
               const double *G, double *rate);
 /* What the update of theta_hat uses: in the proportional-integral update's second call of the
  * law (law_step; theta_hat = theta_I + Gamma_P rho there), the state theta_I and the first call's
- * rho, to which it points *theta_hat and *rho, returning 1; otherwise they stay and rho is kept
- * for that second call (returns 0). The law's err and gain are the second call's, as in
+ * rho, to which it points *theta_hat and *rho, returning 1; otherwise they stay and, with a PI
+ * update (Gamma_P), rho is kept for that second call (returns 0). The law's err and gain are the second call's, as in
  * base.py's _evaluate. */
 int law_update_terms(const law_ctx *c, const double **theta_hat, const double **rho);
+
+/* An adaptive law's outputs y = (tau, theta_hat, V_err + V_theta), without its rate. */
+void law_adaptive_y(const law_ctx *c, const double *tau, const double *theta_hat, double V_err, double *y);
 
 /* The common end of an adaptive law: y = (tau, theta_hat, V_err + V_theta) and
  * dx[0:p] = Gamma^-1 rho with the update's options (law_rate; eq. 97's form; the law fills any

@@ -74,7 +74,9 @@ int law_kernel(const law_ctx *c, const law_signals *s, const double *x, double *
         tau[i] += (Yfd[i] - dDz[i]) / w;               /* (79) */
         dtau_f[i] = w * (tau[i] - tau_f[i]);
     }
-    law_adaptive_end(c, tau, th, 0.0, rho, eps, y, dx);
-    for (int j = 0; j < p; j++) dx[j] = dth[j];        /* the projected rate, not Gamma^-1 rho */
+    law_adaptive_y(c, tau, th, 0.0, y);
+    const double *th_u = th, *rho_u = rho;            /* keeps rho for a PI update's second call */
+    law_update_terms(c, &th_u, &rho_u);
+    memcpy(dx, dth, p * sizeof(double));              /* the projected rate, computed once above */
     return 0;
 }
