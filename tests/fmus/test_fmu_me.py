@@ -137,6 +137,35 @@ def test_stair_steps_at_its_time_events_between_communication_points(me, solver)
     assert np.array_equal(ref["y"], rows[:, 0])
 
 
+def test_the_event_list_keeps_the_first_thousand_and_counts_them_all(me):
+    """A time event every 0.37 ms over 0.5 s: 1351 events; events keeps the first MAX_EVENTS (1000),
+    exactly at k period, n_events counts all, the output still steps at each, and a restored
+    state takes its count back."""
+    from cosim.fmu import me as me_mod
+    period, step = 0.37e-3, 0.01
+    b = MEBlock("stair", me["stair"], params={"period": period})
+    vals = [np.zeros(1)]
+    b.bind(vals, [], [0])
+    b.comm_step = step
+    b.start(0.0)
+    b.finish_start(0.0)
+    try:
+        for k in range(50):
+            if k == 40:
+                saved, at = b.get_state(), b.n_events
+            b.io(k * step)
+            b.advance(k * step, step)
+            b.refresh((k + 1) * step)
+        assert vals[0][0] == np.floor(0.5 / period + 1e-9) == 1351
+        assert me_mod.MAX_EVENTS == 1000 and len(b.events) == 1000
+        assert b.n_events == 1351                # one event a stair step
+        assert [t for t, _ in b.events] == [k * period for k in range(1, 1001)]
+        b.set_state(saved)
+        assert b.n_events == at == np.floor(0.4 / period + 1e-9) and len(b.events) == 1000
+    finally:
+        b.close()
+
+
 def test_a_terminate_request_ends_the_run_as_a_result_naming_block_function_and_time(me, tmp_path):
     r = cosim.run(scenario(tmp_path, me["stair"], 10.0, 0.1, name="stair",
                            extra="params = { period = 0.37, stop_at = 20 }"), log=False)
@@ -361,7 +390,8 @@ def test_ssp_components_run_as_model_exchange_as_the_ssd_says(me, tmp_path):
 @pytest.mark.parametrize("extra, line", [("", "Model Exchange, RK4 in 10 substeps a step"),
                                          ('solver = "cvode"\nrtol = 1e-8', "Model Exchange, CVODE, rtol 1e-08, "
                                           "atol rtol times each state's nominal"),
-                                         ('n_substeps = 3\nisolate = true', "Model Exchange, RK4 in 3 substeps")])
+                                         ('n_substeps = 3\nisolate = true', "Model Exchange, RK4 in 3 substeps"),
+                                         ("isolate = true", "Model Exchange, RK4 in 10 substeps a step")])
 def test_check_says_how_the_master_integrates_an_me_fmu(me, tmp_path, capsys, extra, line):
     from cosim import cli
     assert cli.main(["check", str(scenario(tmp_path, me["bouncing_ball"], 1.0, 0.01, name="ball", extra=extra))]) == 0
@@ -396,3 +426,19 @@ def test_a_discard_inside_cvode_ends_the_run_naming_the_call_not_silently(me, tm
         cosim.run(p, log=False)
     msg = str(exc.value)
     assert f"fmi{me['v']}SetContinuousStates returned fmi{me['v']}Discard" in msg and "still refused with 64" in msg
+
+
+def test_an_me_component_without_me_keys_takes_the_me_blocks_defaults(me, tmp_path):
+    """One source of the defaults (cosim.fmu.me.DEFAULTS): the scenario checks the keys it is
+    given against them (a cvode solver without atol is fine: atol None, rtol times each state's
+    nominal) and the block built from a component without keys runs on them."""
+    from cosim.fmu.me import DEFAULTS
+    from cosim.scenario import build_block, load
+    assert DEFAULTS == {"solver": "rk4", "n_substeps": 10, "rtol": 1e-6, "atol": None}
+    for extra, want in (("", ("rk4", 10, 1e-6, None)), ('solver = "cvode"', ("cvode", 10, 1e-6, None))):
+        scn = load(scenario(tmp_path, me["bouncing_ball"], 1.0, 0.01, name="ball", extra=extra))
+        b = build_block(scn.components[0], scn.file)
+        try:
+            assert isinstance(b, MEBlock) and (b.solver, b.n_substeps, b.rtol, b.atol) == want
+        finally:
+            b.close()
