@@ -182,3 +182,42 @@ def test_a_master_without_recorder(fmu_cache):
         out[loop] = (m.vals[m.slot[("robot", "q")]].copy(), m._c_refusal)
     assert out["python"][1] == "simulation.loop is 'python'" and out["auto"][1] is None
     assert np.array_equal(out["python"][0], out["auto"][0])
+
+
+@pytest.mark.parametrize("v", [2, 3], ids=["fmi2", "fmi3"])
+def test_model_exchange_in_the_compiled_loop(tmp_path, v):
+    """ME FMUs without event indicators take their RK4 substeps in the compiled loop: the
+    stair's time events are steps the chunks leave to Python, its terminate request halts the
+    run; the stiff system's step event (FMI 2.0) stops the substeps in C, MEBlock handles it in
+    Python and the loop takes the rest of the step; the arm FMU as ME. All as in the Python loop, bit for
+    bit; the bouncing ball (event indicators) takes the Python loop and says why."""
+    from me_fmus import build as build_me
+
+    def me_scenario(d: Path, fmu: Path, t_end: float, step: float, extra: str) -> Path:
+        d.mkdir()
+        (d / "s.toml").write_text(f'[simulation]\nt_end = {t_end}\nstep = {step}\n[components.m]\n'
+                                  f'fmu = "{fmu}"\n{extra}\n[logging]\nenabled = false\n')
+        return d / "s.toml"
+
+    fmus = {m: build_me(m, tmp_path / f"fmu{v}", v) for m in ("stair", "stiff", "bouncing_ball")}
+    cases = {
+        "stair": me_scenario(tmp_path / "stair", fmus["stair"], 10.0, 0.1, "params = { period = 0.37, stop_at = 20 }"),
+        "stiff": me_scenario(tmp_path / "stiff", fmus["stiff"], 2.0, 0.01,
+                             'inputs = { u = 1.0 }\ninterface = "model_exchange"\nn_substeps = 16\n'
+                             'params = { step_level = 0.5 }'),
+        "ball": me_scenario(tmp_path / "ball", fmus["bouncing_ball"], 3.0, 0.01, ""),
+    }
+    for name, path in cases.items():
+        py, c = both(path)
+        same(py, c)
+        if name == "ball":
+            assert c.metrics["loop"] == "python" and "event indicators" in c.metrics["loop_why"]
+        elif name == "stiff" and v == 3:   # its counter output is an Int32: the Python step reads it
+            assert c.metrics["loop"] == "python" and "not all Real" in c.metrics["loop_why"]
+        else:
+            assert c.metrics["loop"] == "compiled", (name, c.metrics.get("loop_why"))
+        assert c.status == ("halted" if name == "stair" else "completed"), c.message
+    py, c = both(ROOT / "scenarios/slotine_li_2link.toml", t_end=2.0,
+                 overrides={"components.robot.interface": "model_exchange", "components.robot.n_substeps": 1})
+    assert c.metrics["loop"] == "compiled"
+    same(py, c)

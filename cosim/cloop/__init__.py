@@ -47,7 +47,7 @@ class Loop(ctypes.Structure):
                 ("rec_idx", _P), ("rec_w", _L), ("rec_stride", _L), ("rec_t", _P), ("rec_data", _P),
                 ("rows", _L), ("rows_stop", _L), ("next_rec", _L), ("record_every", _L),
                 ("chk_idx", _P), ("chk_lim", _P), ("n_chk", _L), ("next_check", _L), ("check_every", _L),
-                ("k", _L), ("op", _L), ("rc", ctypes.c_int)]
+                ("k", _L), ("op", _L), ("rc", ctypes.c_int), ("resume", _L)]
 
 
 @dataclass
@@ -172,6 +172,8 @@ class Compiled:
             raise RunError("internal: compiled check sizes")
         L.chk_idx, L.chk_lim, L.n_chk = self.chk_idx.ctypes.data, self.chk_lim.ctypes.data, len(self.chk_idx)
         L.check_every = run.check_every
+        L.resume = -1
+        self.resuming = False   # the next chunk takes the rest of a step (L.resume)
         self.pL = ctypes.addressof(L)
         self.befores = [s.before for s in steps.values() if s.before is not None]
         self.afters = [s.after for s in steps.values() if s.after is not None]
@@ -235,6 +237,7 @@ class Compiled:
             rec._unpack()   # rows packed by Python steps into the buffer the loop writes to
             L.rows, L.rows_stop = rec.n, rec_stop
         L.next_rec, L.next_check = next_rec, next_check
+        self.resuming = False
         st = self.run_c(self.pL, k, k_end)
         k1 = L.k
         if rec is not None:
@@ -259,13 +262,20 @@ class Compiled:
 
     def failed(self, t: float) -> None:
         """After a chunk stopped at a failing call: the error its block's Python call would have
-        raised (returns when the step is to be taken in Python instead)."""
-        b, where = self.owners[self.L.op]
+        raised; or, when the block handled the call in Python (its ``failed`` returned True), the
+        next chunk takes the rest of the step (:attr:`resuming`); else the step is to be taken in
+        Python."""
+        L = self.L
+        b, where = self.owners[L.op]
         step = self.steps[b.name]
         H = b.rate * self.master.h if where == "advance" else 0.0
         if step.failed is None:
-            raise RunError(f"block '{b.name}' failed in its C {where} at t = {t:.6g} s (code {self.L.rc})")
-        step.failed(where, int(self.L.rc), t, H)
+            raise RunError(f"block '{b.name}' failed in its C {where} at t = {t:.6g} s (code {L.rc})")
+        if step.failed(where, int(L.rc), t, H) and where in ("io", "advance"):
+            end = L.op + 1   # after the block's ops of this section
+            while end < len(self.owners) and self.owners[end] == (b, where):
+                end += 1
+            L.resume, self.resuming = end, True
 
 
 def compile_run(master: "Master", run: Any) -> Compiled | None:

@@ -52,6 +52,9 @@ typedef struct cl_loop_s {
     long k;                  /* the step the loop stopped at */
     long op;                 /* the failing op (index into ops) */
     int rc;                  /* its return code */
+    /* in: >= 0 to take the first step from this op on (its block handled a failed call in
+     * Python, before it), in its io or advance; the loop sets it back to -1 */
+    long resume;
 } cl_loop;
 
 enum { CL_DONE = 0, CL_PYTHON = 1, CL_FAILED = 2, CL_BEYOND = 3 };
@@ -100,14 +103,20 @@ int cl_run(cl_loop *L, long k_from, long k_end)
     long next_rec = L->next_rec, next_check = L->next_check, rows = L->rows;
     const long every = L->record_every, n_steps = L->n_steps;
     int status = CL_DONE;
-    long k = k_from;
+    long k = k_from, resume = L->resume;
+    L->resume = -1;
     for (; k < k_end; k++) {
         const double t = t0 + (double)k * h;
         const long j = P > 1 ? k % P : 0;
+        const cl_op *io = ops + start[3 * j], *adv = ops + start[3 * j + 1];
+        int rec = every && k >= next_rec, check = k >= next_check;
         L->k = k;               /* as L->op */
-        const int rec = every && k >= next_rec;
-        if (rec && rows + 1 >= L->rows_stop) { status = CL_PYTHON; break; }
-        if (exec_ops(ops + start[3 * j], ops + start[3 * j + 1], t, L)) { status = CL_FAILED; break; }
+        if (resume >= 0) {      /* the rest of a step whose block handled its failed call */
+            if (resume < start[3 * j + 1]) io = ops + resume;
+            else { io = adv; adv = ops + resume; rec = check = 0; }
+            resume = -1;
+        } else if (rec && rows + 1 >= L->rows_stop) { status = CL_PYTHON; break; }
+        if (exec_ops(io, ops + start[3 * j + 1], t, L)) { status = CL_FAILED; break; }
         if (rec) {
             const long nr = k + every - k % every;
             next_rec = nr < n_steps ? nr : n_steps;
@@ -116,7 +125,7 @@ int cl_run(cl_loop *L, long k_from, long k_end)
             L->rec_t[rows++] = t;
             L->rows = rows;     /* as L->op: the rows a crash report flushes */
         }
-        if (k >= next_check) {
+        if (check) {
             const long nc = k + L->check_every;
             next_check = nc < n_steps ? nc : n_steps;
             long i = 0;
@@ -124,7 +133,7 @@ int cl_run(cl_loop *L, long k_from, long k_end)
                 if (!(fabs(bus[L->chk_idx[i]]) < L->chk_lim[i])) break;
             if (i < L->n_chk) { status = CL_BEYOND; break; }
         }
-        if (exec_ops(ops + start[3 * j + 1], ops + start[3 * j + 2], t, L)) { status = CL_FAILED; break; }
+        if (exec_ops(adv, ops + start[3 * j + 2], t, L)) { status = CL_FAILED; break; }
         const double t1 = t0 + (double)(k + 1) * h;
         if (exec_ops(ops + start[3 * j + 2], ops + start[3 * j + 3], t1, L)) {
             status = CL_FAILED;

@@ -32,7 +32,7 @@ import numpy as np
 
 from ..errors import FMUError, HaltedError, StepRejected
 from .block import FMUBlock
-from .calls import _RK4Call, _rk4_library, bind_me_fast_advance
+from .calls import _RK4Call, _rk4_library, bind_me_fast_advance, me_c_step
 from .description import _HEALTH, _REAL_TYPES, _STATUS2, _STATUS3
 
 SOLVERS = ("rk4", "cvode")
@@ -68,7 +68,7 @@ class MEBlock(FMUBlock):
     one_call_step = False   # the C step helper makes fmi2DoStep calls; ME has none
 
     def c_step(self):
-        return "has no C step (a Model Exchange FMU: its events and substeps are handled in Python)"
+        return me_c_step(self)
     # RK4 substeps in C (fmus/common/fmi_me.c) where it can be built; False takes them in Python
     # (the tests compare the two)
     c_rk4: bool = True

@@ -232,9 +232,11 @@ class Run:
             while True:
                 try:
                     while True:
-                        if cl is not None and not stop[0]:
+                        if cl is not None and (not stop[0] or cl.resuming):
                             k_end = limit(k, min(next_progress, n_steps, ck_at, k + CHUNK))
-                            if k_end >= k + MIN_CHUNK:   # a step or two cost less in Python than a chunk's sync
+                            if cl.resuming:   # the rest of step k, after a call its block finished
+                                k_end = max(k_end, k + 1)
+                            if k_end >= k + MIN_CHUNK or cl.resuming:   # a step or two cost less in Python
                                 st, k, next_rec, next_check = chunk(k, k_end, next_rec, next_check, rec_stop)
                                 t = t0 + k * h
                                 if st and st != PYTHON:
@@ -249,7 +251,7 @@ class Run:
                                 if recorder is not None and clock() >= next_flush:
                                     next_flush = clock() + self.flush_interval
                                     rec_stop = recorder.send()
-                                if not st and k < ck_at and k < n_steps and not stop[0]:
+                                if cl.resuming or not st and k < ck_at and k < n_steps and not stop[0]:
                                     continue
                         t = t0 + k * h
                         io_j, adv_j, ref_j = phase(k % P)
@@ -331,7 +333,7 @@ class Run:
     def _c_stopped(self, st: int, t: float) -> None:
         """The compiled loop stopped at a failing call or a value beyond its bound (the signals
         are those of that moment): raise as the Python loop would have, or return to let
-        Python take the step."""
+        Python take the step (or the compiled loop the rest of it: ``cl.resuming``)."""
         if st == self.cl.BEYOND:
             self._check(t, self.check_slots, self.bound)
             raise RunError(f"internal: the compiled loop found a value beyond the bound at t = {t:.6g} s "

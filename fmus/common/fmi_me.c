@@ -108,3 +108,19 @@ int cosim_me_rk4(cosim_me_call *c, double t, double t_stop, int n)
                         : ((access2_f)c->get_out)(c->instance, c->vr_out, c->n_vr_out, c->y));
     return 0;
 }
+
+/* A communication step of the compiled loop (cosim/cloop/loop.c): n RK4 substeps over [t, t + H]
+ * (the inputs set and the outputs got in the call, as cosim_me_rk4 does). Returns 0, the status
+ * when it is above Warning, or 256 + the event it stopped at (which cosim.fmu.me handles). */
+typedef struct {
+    cosim_me_call *call;
+    int n;
+} cosim_me_loop_step;
+
+int cosim_me_loop(void *self, double t, double H)
+{
+    cosim_me_loop_step *s = (cosim_me_loop_step *)self;
+    const int st = cosim_me_rk4(s->call, t, t + H, s->n);
+    if (st > 1) return st;
+    return s->call->event ? 256 + s->call->event : 0;
+}
