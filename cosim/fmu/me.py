@@ -289,6 +289,7 @@ class MEBlock(FMUBlock):
         eps = 1e-9 * H
         for _ in range(100000):
             if self._next_event <= time + eps:
+                time = self._at_time_event(time)
                 self._iterate(time, "time")
                 if self._next_event <= time + eps:
                     raise FMUError(f"the FMU's next time event ({self._next_event:.17g} s) is not after "
@@ -302,11 +303,23 @@ class MEBlock(FMUBlock):
             reached = self._integrate(time, t_stop)
             time = self._t
             if reached and self._next_event <= t_stop + eps:
+                time = self._at_time_event(time)
                 self._iterate(time, "time")
         else:
             raise FMUError(f"more than 100000 events in the step of {H:g} s (a Zeno behaviour?)",
                            block=self.name, function=self._fn["update"], time=self._t)
         self._t = t_end
+
+    def _at_time_event(self, time: float) -> float:
+        """The time of a time event due within the tolerance after ``time`` (a communication
+        point that rounding put a few ulps before it: 10 x 0.37 is 3.7000000000000002): the
+        FMU's time is set to the event's, at which the FMU fires it (the states move by less
+        than the tolerance); the time of the event iteration."""
+        t_ev = self._next_event
+        if t_ev > time:
+            self._c_set_time(t_ev)
+            self._t = time = t_ev
+        return time
 
     def _integrate(self, t: float, t_stop: float, whole: float = 0.0) -> bool:
         """Integrate from t towards t_stop; stops early (False) at a state or step event, after

@@ -166,6 +166,18 @@ def test_the_event_list_keeps_the_first_thousand_and_counts_them_all(me):
         b.close()
 
 
+@pytest.mark.parametrize("step", [0.01, 0.001])
+def test_time_events_that_rounding_puts_just_after_a_communication_point(me, tmp_path, step):
+    """10 x 0.37 = 3.7000000000000002, a few ulps after the communication point 3.7 (370 steps
+    of 0.01): the event is due within the tolerance there, and the FMU fires it only at its own
+    time, which the importer sets (it said the event was not after the one it just had)."""
+    r = cosim.run(scenario(tmp_path, me["stair"], 10.0, step, name="stair",
+                           extra="params = { period = 0.37, stop_at = 20 }"), log=False)
+    assert r.status == "halted" and "t = 7.4 s" in r.message
+    k = np.floor(r.time / 0.37 + 1e-9)   # the stair's value: the events passed
+    assert np.array_equal(r["stair.y"][:, 0], k), np.flatnonzero(r["stair.y"][:, 0] != k)[:5]
+
+
 def test_a_terminate_request_ends_the_run_as_a_result_naming_block_function_and_time(me, tmp_path):
     r = cosim.run(scenario(tmp_path, me["stair"], 10.0, 0.1, name="stair",
                            extra="params = { period = 0.37, stop_at = 20 }"), log=False)
