@@ -221,3 +221,19 @@ def test_model_exchange_in_the_compiled_loop(tmp_path, v):
                  overrides={"components.robot.interface": "model_exchange", "components.robot.n_substeps": 1})
     assert c.metrics["loop"] == "compiled"
     same(py, c)
+
+
+def test_every_nth_row_a_late_start_and_a_progress_callback():
+    """logging.every = 7, t_start = 0.25 s, a progress callback (the chunks stop at its steps):
+    the rows and the reports of the Python loop."""
+    seen = {}
+    for loop in ("python", "auto"):
+        ticks = []
+        r = cosim.run(ROOT / "scenarios/slotine_li_2link.toml", t_end=2.0, log=False, progress=ticks.append,
+                      overrides={"simulation.loop": loop, "logging.every": 7, "simulation.t_start": 0.25})
+        seen[loop] = (r, ticks)
+    (py, tp), (c, tc) = seen["python"], seen["auto"]
+    assert c.metrics["loop"] == "compiled" and len(c.time) == len(np.arange(0, 1750, 7)) + 1
+    assert c.time[0] == 0.25 and c.time[-1] == pytest.approx(2.0)
+    same(py, c)
+    assert tp == tc and len(tp) > 10
