@@ -301,9 +301,14 @@ def cmd_check(a) -> int:
 
 def _loop_of(m, scn) -> str:
     """Which loop a run takes and why: the blocks are started (as a run of no steps) and asked
-    for their C steps (cosim.cloop)."""
-    run = m.start(scn.t_start, t0=scn.t_start)
-    run.finish()
+    for their C steps (cosim.cloop). A block that does not start here (an FMU's binary for
+    another platform) leaves it to the run to decide."""
+    from .errors import CosimError
+    try:
+        run = m.start(scn.t_start, t0=scn.t_start)
+        run.finish()
+    except CosimError as exc:
+        return f"decided when the run starts (the blocks did not start here: {exc})"
     why = m._c_refusal
     return "compiled (every block has a C step: cosim/cloop)" if why is None else f"python ({why})"
 

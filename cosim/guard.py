@@ -211,7 +211,7 @@ def signals() -> Iterator[None]:
         STOP[:] = [0, False]
 
 
-_FMU_FILES = (*(str(Path(__file__).with_name("fmu") / f) for f in ("block.py", "calls.py", "me.py")),
+_FMU_FILES = (*(str(Path(__file__).with_name("fmu") / f) for f in ("block.py", "calls.py", "cstep.py", "me.py")),
               str(Path(__file__).with_name("cloop") / "__init__.py"))   # the compiled loop calls FMUs
 
 

@@ -15,14 +15,11 @@ import ctypes
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Sequence
+from typing import Any, Callable
 
 import numpy as np
 
 from ..errors import BuildError, RunError
-
-if TYPE_CHECKING:
-    from ..master import Master
 
 HERE = Path(__file__).resolve().parent
 CHUNK = 1000          # steps a chunk at most: the wall time between the log's flushes stays short
@@ -94,7 +91,7 @@ def library() -> ctypes.CDLL:
     return lib
 
 
-def refusal(master: "Master") -> str | None:
+def refusal(master: Any) -> str | None:
     """Why the run of ``master`` (started) takes the Python loop, or None when it can take the C
     loop. Asks every block for its C step (kept for :func:`compile_run`)."""
     reasons = []
@@ -120,7 +117,7 @@ class Compiled:
 
     CHUNK, MIN_CHUNK, DONE, PYTHON, FAILED, BEYOND = CHUNK, MIN_CHUNK, DONE, PYTHON, FAILED, BEYOND
 
-    def __init__(self, master: "Master", steps: dict[str, CStep], run: Any) -> None:
+    def __init__(self, master: Any, steps: dict[str, CStep], run: Any) -> None:
         m = self.master = master
         self.steps = steps
         self.lib = library()
@@ -278,7 +275,7 @@ class Compiled:
             L.resume, self.resuming = end, True
 
 
-def compile_run(master: "Master", run: Any) -> Compiled | None:
+def compile_run(master: Any, run: Any) -> Compiled | None:
     """The program of a started run, or None when it takes the Python loop (master._c_refusal says why)."""
     master._c_refusal = refusal(master)
     if master._c_refusal is not None:
@@ -293,5 +290,3 @@ def counts(k0: int, k1: int, rate: int, shift: int = 0) -> int:
     return upto(k1) - upto(k0)
 
 
-def addresses(arrays: Sequence[np.ndarray]) -> list[int]:
-    return [a.ctypes.data for a in arrays]

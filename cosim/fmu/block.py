@@ -12,7 +12,8 @@ import numpy as np
 from .. import fmu_archive
 from ..block import Block, Port
 from ..errors import FMUError, FMUFileError, FMULoadError, ScenarioError
-from .calls import bind_fast_calls, c_step
+from .calls import bind_fast_calls
+from .cstep import c_step
 from .description import (_API2, _API3, _HEALTH, _INDEXED, _INT_TYPES, _REAL_TYPES, _STATUS2, _STATUS3,
                           _annotated_optional, _checked, _size, _unit, _variable_size, experiment_of,
                           is_relative)
@@ -398,7 +399,7 @@ class FMUBlock(Block):
             self.close()
             raise
 
-    c_step = c_step   # the compiled loop's step (cosim/fmu/calls.py)
+    c_step = c_step   # the compiled loop's step (cosim/fmu/cstep.py)
 
     # ---------- state, for the master's rollback ----------
     def rollback_refusal(self) -> str | None:

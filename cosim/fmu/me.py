@@ -32,7 +32,8 @@ import numpy as np
 
 from ..errors import FMUError, HaltedError, StepRejected
 from .block import FMUBlock
-from .calls import _RK4Call, _rk4_library, bind_me_fast_advance, me_c_step
+from .calls import _RK4Call, _rk4_library, bind_me_fast_advance
+from .cstep import me_c_step
 from .description import _HEALTH, _REAL_TYPES, _STATUS2, _STATUS3
 
 SOLVERS = ("rk4", "cvode")
