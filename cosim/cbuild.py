@@ -34,8 +34,8 @@ except ImportError:  # the name is shadowed (e.g. by a tests/fmus folder on sys.
     # package is installed beside cosim, in a checkout as in site-packages
     FMUS_DIR = Path(__file__).resolve().parents[1] / "fmus"
 
-__all__ = ["BuildWarning", "CFLAGS", "FMUS_DIR", "LDLIBS", "cache_dir", "cached", "compile_c",
-           "compiler", "shared_library"]
+__all__ = ["BuildWarning", "CFLAGS", "EXACT_CFLAGS", "FMUS_DIR", "LDLIBS", "cache_dir", "cached", "compile_c",
+           "compiler", "exact_library", "shared_library"]
 
 #: Flags of every build; the FMUs add ``-Wall`` and export only the FMI functions (their headers
 #: mark them visible), the ctypes kernels export everything.
@@ -141,3 +141,16 @@ def shared_library(stem: str, source_dir: Path, sources: Sequence[str | Path], *
                   [shlex.join(cc), shlex.join(BASE_CFLAGS + LDLIBS)], files,
                   lambda part: compile_c(cc, [Path(source_dir) / f"{stem}.c"], part, what=what,
                                          include_dirs=include_dirs, cflags=BASE_CFLAGS))
+
+
+#: Flags of the C code that must give the bits of numpy's (the compiled loop and the blocks' C
+#: steps): no contraction, so a * b + c rounds twice as numpy's elementwise operations do.
+EXACT_CFLAGS: tuple[str, ...] = (*BASE_CFLAGS, "-ffp-contract=off")
+
+
+def exact_library(name: str, source: Path, what: str) -> Path:
+    """The one C file ``source`` compiled with :data:`EXACT_CFLAGS` into the cached
+    ``<name>.so`` (for ctypes)."""
+    cc = compiler(what)
+    return cached(name, f"{name}.so", [" ".join(cc), " ".join(EXACT_CFLAGS + LDLIBS)], [source],
+                  lambda part: compile_c(cc, [source], part, what=what, cflags=EXACT_CFLAGS))

@@ -30,6 +30,12 @@ class Constant(PythonBlock):
     def output(self, t, x, u):
         return (self.params.value,)
 
+    def c_step(self):
+        """For the compiled loop: its refresh copies the value into its slot, no call."""
+        from .cloop import CStep
+        value = np.array(self.params.value, dtype=float)
+        return CStep(refresh=[("out", self._out_slots[0], value.ctypes.data, value.size)], keep=(value,))
+
 
 @register("gain")
 class Gain(PythonBlock):
@@ -51,6 +57,11 @@ class Gain(PythonBlock):
 
     def output(self, t, x, u):
         return (self.params.k * u[0],)
+
+    def c_step(self):
+        """For the compiled loop: the products in C (cosim/cblocks), k broadcast as numpy does."""
+        from .cblocks import simple
+        return simple(self, "cb_gain", (np.broadcast_to(np.asarray(self.params.k, float), (self.outputs[0].size,)),))
 
 
 @register("sum")
@@ -76,6 +87,11 @@ class Sum(PythonBlock):
 
     def output(self, t, x, u):
         return (self._s1 * u[0] + self._s2 * u[1],)
+
+    def c_step(self):
+        """For the compiled loop: the same products and sum in C (cosim/cblocks)."""
+        from .cblocks import simple
+        return simple(self, "cb_sum", (self._s1, self._s2))
 
 
 @register("sine")

@@ -70,6 +70,11 @@ class FlexibleJointDamping(PythonBlock):
     def output(self, t, x, u):
         return (u[0] + self._K_fj * (u[1] - u[2]),)
 
+    def c_step(self):
+        """For the compiled loop: eq. 118 in C (cosim/cblocks), the operations of ``output``."""
+        from ..cblocks import simple
+        return simple(self, "cb_fj_damping", (self._K_fj,))
+
     def start(self, t0):
         super().start(t0)
         # set either way, not popped from __dict__ (which in CPython 3.11+ turns the instance's

@@ -87,6 +87,11 @@ class TorqueDrive(PythonBlock):
     def output(self, t, x, u):
         return (self._k_tau * u[0] + self._k_dq * u[1],)
 
+    def c_step(self):
+        """For the compiled loop: the same products and sum in C (cosim/cblocks)."""
+        from ..cblocks import simple
+        return simple(self, "cb_torque_drive", (self._k_tau, self._k_dq))
+
 
 @register("dc_motor")
 class DCMotor(PythonBlock):
