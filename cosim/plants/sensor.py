@@ -20,6 +20,7 @@ Random numbers come from the block's generator (:mod:`cosim.seeding`).
 
 from __future__ import annotations
 
+import ctypes
 import math
 from dataclasses import field
 
@@ -131,6 +132,57 @@ class Sensor(Seeded, PythonBlock):
             n2 = 2 * self.n
             self.x[n2:] = np.tile(self.measure(self.u[0], self.u[1], self.x[:n2]), self.d)
         self._vals[self._out_slice] = self.output(t0, self.x, self.u)
+
+    def c_step(self):
+        """For the compiled loop: measure and update in C (cosim/cblocks/blocks.c, the operations
+        of :meth:`measure` in order). The noise is still numpy's: before a chunk the block draws
+        the rows of its advances in it at once (the same numbers as one draw per step, the same
+        generator state after them: tests/test_cloop_blocks.py), and after it moves the generator
+        on by the rows it used."""
+        from ..cblocks import SensorC, function, inputs_in, outputs_out
+        from ..cloop import CHUNK, CStep, counts
+        fns = [function(f) for f in ("cb_sensor_io", "cb_sensor_advance")]
+        if any(isinstance(f, str) for f in fns):
+            return next(f for f in fns if isinstance(f, str))
+        n, n2, m = self.n, 2 * self.n, self.rate
+        u, y = np.zeros(n2), np.zeros(n2)
+        x, xprev = np.zeros(n2 * (1 + self.d)), np.zeros(n2 * (1 + self.d))
+        sigma = np.ascontiguousarray(self._sigma, dtype=float)
+        delta = np.ascontiguousarray(self._delta, dtype=float)
+        qidx = np.ascontiguousarray(self._qidx, dtype=np.int64)
+        S = SensorC(u.ctypes.data, y.ctypes.data, x.ctypes.data, xprev.ctypes.data, sigma.ctypes.data,
+                    delta.ctypes.data, qidx.ctypes.data, None, 0, 0, n, self.d, qidx.size)
+        me, keep = ctypes.addressof(S), [S, u, y, x, xprev, sigma, delta, qidx, None]
+        ins, _ = inputs_in(self, u)
+
+        def before(k: int) -> int:
+            u[:n], u[n:] = self.u
+            x[:] = self.x
+            rows = counts(k, k + CHUNK, m)
+            # the generator stays where it is: the loop may not take the chunk (limit() asks
+            # every block before it knows); after() moves it on by the rows used
+            bits = self.rng.bit_generator
+            state = bits.state
+            keep[-1] = table = np.ascontiguousarray(self.rng.standard_normal((rows, n2)))
+            bits.state = state
+            S.table, S.row, S.rows = table.ctypes.data, 0, rows
+            return k + CHUNK
+
+        def after(k0: int, k1: int) -> None:
+            used = S.row
+            if used > counts(k0, k1, m):   # advanced in a step the loop left (Python retakes it)
+                x[:] = xprev
+                used -= 1
+            self.x = x.copy()
+            self.u = (u[:n].copy(), u[n:].copy())
+            if used:
+                self.rng.standard_normal((used, n2))
+
+        io = ins if self.d else [*ins, ("call", fns[0], me, "its C io (cb_sensor_io)"), *outputs_out(self, y)]
+        # with a delay the outputs are the oldest measurement of the line: copied from x
+        refresh = [("out", s, x.ctypes.data + 8 * (n2 + i * n), n) for i, s in enumerate(self._out_slots)]
+        return CStep(io=io, advance=[("call", fns[1], me, "its C advance (cb_sensor_advance)")],
+                     refresh=refresh if self.d else [], before=before, after=after, keep=tuple(keep))
 
 
 def _joints(p) -> int:
