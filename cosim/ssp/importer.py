@@ -14,11 +14,12 @@ from typing import Any
 from .. import limits
 from ..errors import FMUFileError, ScenarioError, UserError
 from ..master import Connection
-from ..scenario import ComponentSpec, LoggingSpec, Scenario, attribute, option_sources
+from ..scenario import ComponentSpec, LoggingSpec, Scenario, attribute, option_sources, runs_as_me
 from . import bindings, flatten
-from .read import err, extras, open_source, read_ssd, var_size
-from .units import of_variable
+from .read import err, extras, family, open_source, read_ssd, var_size
 
+# an SSD component's implementation as a scenario's interface ("any": None, CS when the FMU has it)
+_INTERFACES = {"ModelExchange": "model_exchange", "CoSimulation": "co_simulation"}
 START_SUFFIX = "~start"    # the constant block holding the start values of port P of C: "C~P~start"
 
 
@@ -67,14 +68,13 @@ def compose(src, prefix: str = "", external: bool = True) -> Composition:
     ssd = read_ssd(src)
     ex = extras(src)
     comps = flatten.components(ssd, src, ex)
-    from ..fmu import FMUBlock, read_description
+    from ..fmu import FMUBlock
     from ..fmu.me import MEBlock
     probes: dict[str, FMUBlock] = {}
     me: set[str] = set()   # the components run as Model Exchange: as the SSD says, or ME only
     for p, c in comps.items():
         try:   # the block's own port layout (not instantiated: nothing is loaded yet)
-            if c.implementation == "ModelExchange" or (
-                    c.implementation == "any" and read_description(c.fmu).coSimulation is None):
+            if runs_as_me(_INTERFACES.get(c.implementation), c.fmu):
                 me.add(p)
             cls = MEBlock if p in me else FMUBlock
             probes[p] = cls(prefix + p, c.fmu, where=f"component {p}", file=src.file)
@@ -94,10 +94,6 @@ def compose(src, prefix: str = "", external: bool = True) -> Composition:
                 off += var_size(v)
     variables = {p: b._vars for p, b in probes.items()}
 
-    def var_unit(comp: str, var: str) -> str:
-        v = variables[comp].get(var)
-        return of_variable(v) if v is not None else ""
-
     for p, c in comps.items():
         for con in c.obj.connectors:
             v = variables[p].get(con.name)
@@ -109,15 +105,15 @@ def compose(src, prefix: str = "", external: bool = True) -> Composition:
                 raise err(src, f"connector kind '{con.kind}' but the FMU variable has causality "
                                f"'{v.causality}'", where)
             typ = ex.connector.get((p, con.name), (None, ""))[0]
-            if typ is not None and typ != _family(v.type):
+            if typ is not None and typ != family(v.type):
                 raise err(src, f"connector type {typ} but the FMU variable is of type {v.type}", where)
             if con.kind in ("input", "output") and con.name not in layout[p]:
                 raise err(src, f"variable '{con.name}' cannot be a port: "
                                f"{probes[p].ignored.get(con.name, 'not a number')}", where)
 
-    defs = flatten.unit_defs(ssd, {p: b.md for p, b in probes.items()})
-    drives, top = flatten.drives(ssd, src, ex, comps, var_unit, defs)
-    values = bindings.collect(ssd, src, comps, lambda c, v: v in variables[c], var_unit, defs)
+    units = flatten.Units(ssd, probes)
+    drives, top = flatten.drives(ssd, src, ex, comps, units)
+    values = bindings.collect(ssd, src, comps, lambda c, v: v in variables[c], units)
     for p, vals in values.items():
         for var in vals:
             if (n := var_size(variables[p][var])) != 1:
@@ -209,15 +205,6 @@ def compose(src, prefix: str = "", external: bool = True) -> Composition:
                            f"start values of its input; rename it")
     out.specs += starts_blocks
     return out
-
-
-def _family(fmi_type: str) -> str:
-    """The SSP 1.0 connector type of an FMI 2.0 or 3.0 variable type (Float64 -> Real, UInt8 -> Integer)."""
-    if fmi_type.startswith("Float"):
-        return "Real"
-    if fmi_type.startswith(("Int", "UInt")):
-        return "Integer"
-    return fmi_type
 
 
 def _start(v, n: int) -> Any:
