@@ -24,7 +24,10 @@ SHIPPED = sorted(p for p in (ROOT / "scenarios").rglob("*.toml")
 COMPILED = {"amestegui_2link", "composite_2link", "computed_torque_2link", "computed_torque_puma560",
             "craig_2link", "external_2link", "kelly_carelli_2link", "middleton_goodwin_2link", "passivity_2link",
             "sadegh_horowitz_2link", "slotine_li_2link", "slotine_li_2link_friction", "spong_ortega_2link",
-            "disturbance_2link", "flexible_no118_2link", "puma560_excite", "drift_base", "friction_base"}
+            "disturbance_2link", "flexible_no118_2link", "puma560_excite", "drift_base", "friction_base",
+            # through the C steps of their drive, damping or sensor (cosim/cblocks, tests/test_cloop_blocks.py)
+            "slotine_li_2link_motor", "slotine_li_2link_motor_lag", "puma560_motors", "slotine_li_2link_flexible",
+            "slotine_li_2link_flexible_arm", "slotine_li_2link_disturbance", "sensor_2link"}
 
 
 def both(path, **kw):
