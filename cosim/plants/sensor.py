@@ -155,18 +155,24 @@ class Sensor(Seeded, PythonBlock):
         me, keep = ctypes.addressof(S), [S, u, y, x, xprev, sigma, delta, qidx, None]
         ins, _ = inputs_in(self, u)
 
+        # the steps a table covers: the last chunk's twice (a run that reports its progress
+        # takes chunks of some 50 steps: a table of CHUNK rows would be mostly drawn for nothing)
+        span = [CHUNK]
+        drawn: list = [None, 0]   # the generator's state after the table, its rows
+
         def before(k: int) -> int:
             u[:n], u[n:] = self.u
             x[:] = self.x
-            rows = counts(k, k + CHUNK, m)
+            rows = counts(k, k + span[0], m)
             # the generator stays where it is: the loop may not take the chunk (limit() asks
             # every block before it knows); after() moves it on by the rows used
             bits = self.rng.bit_generator
             state = bits.state
             keep[-1] = table = np.ascontiguousarray(self.rng.standard_normal((rows, n2)))
+            drawn[:] = bits.state, rows
             bits.state = state
             S.table, S.row, S.rows = table.ctypes.data, 0, rows
-            return k + CHUNK
+            return k + span[0]
 
         def after(k0: int, k1: int) -> None:
             used = S.row
@@ -175,8 +181,11 @@ class Sensor(Seeded, PythonBlock):
                 used -= 1
             self.x = x.copy()
             self.u = (u[:n].copy(), u[n:].copy())
-            if used:
+            if used == drawn[1]:
+                self.rng.bit_generator.state = drawn[0]
+            elif used:
                 self.rng.standard_normal((used, n2))
+            span[0] = min(CHUNK, max(64, 2 * (k1 - k0)))
 
         io = ins if self.d else [*ins, ("call", fns[0], me, "its C io (cb_sensor_io)"), *outputs_out(self, y)]
         # with a delay the outputs are the oldest measurement of the line: copied from x
