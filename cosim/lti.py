@@ -309,6 +309,13 @@ class LTI(PythonBlock):
             self._discretise(h)
         return self.Ad.dot(x) + self.Bd.dot(u[0])  # .dot: a third of @'s cost on these sizes
 
+    def c_step(self):
+        """None for the compiled loop: a step's products are numpy's ``dot`` through the BLAS
+        (OpenBLAS's kernels, chosen for the CPU at run time, sum in lanes with fused
+        multiply-adds), which a plain C loop does not reproduce bit for bit; the run takes the
+        Python loop so that both loops give the same rows."""
+        return "has no C step (an lti block: its matrix products are the BLAS's, not matched bit for bit in C)"
+
     def output(self, t, x, u):
         if self._ft:
             return (self.C.dot(x) + self.D.dot(u[0]),)

@@ -220,6 +220,17 @@ def test_a_paused_run_has_the_python_loops_state(loop):
     assert all(np.array_equal(a, b) for a, b in zip(up, uc))
 
 
+def test_an_lti_block_keeps_the_python_loop_and_says_why(loop):
+    from cosim.lti import LTI
+
+    def make():
+        return ([Cosine("ref"), LTI("filt", LTI.Params(num=(np.array([1.0]),), den=(np.array([0.01, 1.0]),), n=2))],
+                ["ref.q_d -> filt.u"], 1e-3)
+    py, c = run_both(make, 0.2, loop)
+    assert "block 'filt' has no C step (an lti block" in c[2]
+    assert all(np.array_equal(bits(v), bits(c[0][n])) for n, v in py[0].items())
+
+
 def test_a_table_of_draws_is_the_draws_one_at_a_time():
     """What the sensor's C step stands on: K rows drawn at once from its generator are the K
     draws of one row each, and leave the generator in the same state."""
