@@ -130,14 +130,16 @@ def test_gain_sum_constant_drive_damping_are_bit_identical(rates, loop):
 
 class Flaky(PythonBlock):
     """x' = u summed per step (y = x); its C advance fails once at t_fail, where the loop leaves
-    the step to Python (as a law twin that declines an instant): the blocks that advanced in C
-    before it in that step must be taken back."""
+    the step to Python (as a law twin that declines an instant: the blocks that advanced in C
+    before it in that step must be taken back), or, ``handled``, the block takes that advance in
+    Python and the loop the rest of the step (as a Model Exchange FMU's event: the blocks that
+    advanced before it must stay advanced)."""
 
-    def __init__(self, name, t_fail=None, rate=1):
+    def __init__(self, name, t_fail=None, rate=1, handled=False):
         super().__init__(name, rate=rate)
         self.inputs, self.outputs = (Port("u", 2),), (Port("y", 2),)
         self.feedthrough = state_outputs("y")
-        self.t_fail, self.failures = t_fail, 0
+        self.t_fail, self.failures, self.handled = t_fail, 0, handled
 
     def initial_state(self):
         return np.zeros(2)
@@ -166,22 +168,27 @@ class Flaky(PythonBlock):
             xb[:] = self.x
 
         def after(k0, k1):
-            self.x = xb.copy()
+            self.x, self.u = xb.copy(), (ub.copy(),)
+
+        def failed(where, rc, t, H):
+            if self.handled:
+                self.x = self.update(t, self.x, self.u, H)
+                return True
 
         return CStep(io=[("in", self._in_slots[0], ub.ctypes.data, 2)],
                      advance=[("call", ctypes.cast(fn, ctypes.c_void_p).value, None)],
                      refresh=[("out", self._out_slots[0], xb.ctypes.data, 2)],
-                     before=before, after=after, failed=lambda *a: None, keep=(fn, ub, xb))
+                     before=before, after=after, failed=failed, keep=(fn, ub, xb))
 
 
-def sensor_graph(delay, rate, counts, t_fail=None):
+def sensor_graph(delay, rate, counts, t_fail=None, handled=False):
     """A source measured by a sensor (noise on both, quantization of `counts`), summed by Flaky;
     the sensor before Flaky in the blocks' order, so it advances first in a step."""
     blocks = [
         Cosine("ref", Cosine.Params(amplitude=np.array([0.5, 0.8]), frequency=np.array([1.0]))),
         Sensor("sensor", Sensor.Params(noise_q=np.array([2e-4]), noise_dq=np.array([0.02, 0.0]),
                                        counts_per_rev=np.array(counts, float), delay_steps=delay), rate=rate),
-        Flaky("sum", t_fail),
+        Flaky("sum", t_fail, handled=handled),
     ]
     conns = ["ref.q_d -> sensor.q", "ref.dq_d -> sensor.dq", "sensor.dq -> sum.u"]
     return blocks, conns, 1e-3
@@ -201,10 +208,12 @@ def test_sensor_is_bit_identical(delay, rate, counts, loop):
 
 
 @pytest.mark.parametrize("delay", [0, 2])
-def test_a_step_left_to_python_after_the_sensor_advanced_in_c(delay, loop):
-    """Flaky's C advance fails at t = 1.2345 after the sensor's advanced in that step: the
-    sensor is taken back (its state and its generator), Python retakes the step, the bits hold."""
-    py, c = run_both(lambda: sensor_graph(delay, 1, [4096.0, 4096.0], t_fail=1.2345), 2.5, loop)
+@pytest.mark.parametrize("handled", [False, True])
+def test_a_step_left_after_the_sensor_advanced_in_c(delay, handled, loop):
+    """Flaky's C advance fails at t = 1.2345 after the sensor's advanced in that step: Python
+    retakes the step (the sensor taken back: its state and its generator), or, handled, the loop
+    takes the rest of it (the sensor advanced once); the bits hold either way."""
+    py, c = run_both(lambda: sensor_graph(delay, 1, [4096.0, 4096.0], t_fail=1.2345, handled=handled), 2.5, loop)
     assert c[3].by_name["sum"].failures == 1
     assert_same(py, c)
 

@@ -138,7 +138,8 @@ class Sensor(Seeded, PythonBlock):
         of :meth:`measure` in order). The noise is still numpy's: before a chunk the block draws
         the rows of its advances in it at once (the same numbers as one draw per step, the same
         generator state after them: tests/test_cloop_blocks.py), and after it moves the generator
-        on by the rows it used."""
+        on by the rows it used. A step the loop leaves after the sensor's advance in it (another
+        block's call failed) is given back as it was before that advance."""
         from ..cblocks import SensorC, function, inputs_in, outputs_out
         from ..cloop import CHUNK, CStep, counts
         fns = [function(f) for f in ("cb_sensor_io", "cb_sensor_advance")]
@@ -160,7 +161,17 @@ class Sensor(Seeded, PythonBlock):
         span = [CHUNK]
         drawn: list = [None, 0]   # the generator's state after the table, its rows
 
+        # a step the loop left after the sensor advanced in it: (step, the x after() gave, the x
+        # of the advance); the loop either retakes the step in Python (from the x before the
+        # advance) or takes the rest of it in C (the failing call handled in Python: cloop's
+        # resume), which skips the advance: then the chunk starts at that step with x untouched
+        left: list = [None]
+
         def before(k: int) -> int:
+            p, left[0] = left[0], None
+            if p is not None and p[0] == k and self.x is p[1]:   # the rest of step k in C
+                self.x = p[2]
+                self.rng.standard_normal(n2)   # the row its advance took
             u[:n], u[n:] = self.u
             x[:] = self.x
             rows = counts(k, k + span[0], m)
@@ -176,10 +187,12 @@ class Sensor(Seeded, PythonBlock):
 
         def after(k0: int, k1: int) -> None:
             used = S.row
-            if used > counts(k0, k1, m):   # advanced in a step the loop left (Python retakes it)
+            advanced = x.copy() if used > counts(k0, k1, m) else None
+            if advanced is not None:   # in step k1, which the loop left: as before its advance
                 x[:] = xprev
                 used -= 1
             self.x = x.copy()
+            left[0] = None if advanced is None else (k1, self.x, advanced)
             self.u = (u[:n].copy(), u[n:].copy())
             if used == drawn[1]:
                 self.rng.bit_generator.state = drawn[0]
