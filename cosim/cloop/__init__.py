@@ -78,14 +78,10 @@ class CStep:
 
 @lru_cache(maxsize=None)
 def library() -> ctypes.CDLL:
-    """loop.c compiled (cached like the FMUs) and loaded; BuildError without a C compiler."""
-    from ..cbuild import BASE_CFLAGS, LDLIBS, cached, compile_c, compiler
-    cc = compiler("the compiled loop")
-    flags = (*BASE_CFLAGS, "-ffp-contract=off")
-    src = HERE / "loop.c"
-    path = cached("cloop", "cloop.so", [" ".join(cc), " ".join(flags + LDLIBS)], [src],
-                  lambda part: compile_c(cc, [src], part, what="the compiled loop", cflags=flags))
-    lib = ctypes.CDLL(str(path))
+    """loop.c compiled (cached like the FMUs, without contraction: cosim.cbuild.EXACT_CFLAGS) and
+    loaded; BuildError without a C compiler."""
+    from ..cbuild import exact_library
+    lib = ctypes.CDLL(str(exact_library("cloop", HERE / "loop.c", "the compiled loop")))
     lib.cl_run.argtypes = (_P, _L, _L)
     lib.cl_run.restype = ctypes.c_int
     return lib
