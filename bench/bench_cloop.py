@@ -9,11 +9,13 @@ For each scenario (default: every shipped one that takes the compiled loop), a r
 - ``full``: the program as a run takes it (copies, calls, rows into the recorder, the check);
 - ``no rows``: the same without recording;
 - ``calls``: only the blocks' calls (their FMI calls, their laws), no copies, rows or check;
+- ``copies``: only the copies between the blocks' buffers and the bus, no calls;
 - ``empty``: no ops at all (the loop's own step).
 
-The overhead of the loop is ``no rows - calls`` (the copies between the blocks and the bus, and
-the loop around them), per step and per block (wires included); the target is at most 0.3 us
-per block. Beside it, the Python loop's wall time per step of a 2 s run (``simulation.loop =
+The overhead of the loop is ``copies`` (the copies and the loop around them: what a step costs
+beyond its blocks' own C), per step and per block (wires included); the target is at most 0.3 us
+per block. ``no rows - calls`` estimates the same where the calls cost the same on inputs that
+are not refreshed (not the serial arm's, whose steps then take other paths). Beside it, the Python loop's wall time per step of a 2 s run (``simulation.loop =
 "python"``, start-up included). nan: the variant stopped (its calls blew up).
 The calls-only variant computes on inputs that are not refreshed: its numbers time the calls,
 they are not a simulation.
@@ -84,7 +86,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=30)
     a = ap.parse_args()
     paths = [Path(p) for p in a.scenarios] or [ROOT / "scenarios" / f"{n}.toml" for n in DEFAULT]
-    print(f"{'scenario':<28} {'blocks':>6} {'ops':>5} {'full':>7} {'no rows':>8} {'calls':>7} {'empty':>7} "
+    print(f"{'scenario':<28} {'blocks':>6} {'ops':>5} {'full':>7} {'no rows':>8} {'calls':>7} {'copies':>7} {'empty':>7} "
           f"{'overhead':>9} {'/block':>7} {'python':>8}   (us per step)")
     worst = 0.0
     for path in paths:
@@ -100,16 +102,17 @@ def main() -> None:
         norows = time_program(cl, cl.ops, list(cl.start), a.steps, a.repeat, False)
         calls_ops, calls_start = variant(cl, lambda op: op.kind == CALL)
         calls = time_program(cl, calls_ops, calls_start, a.steps, a.repeat, False)
+        copy_ops, copy_start = variant(cl, lambda op: op.kind != CALL)
+        copies = time_program(cl, copy_ops, copy_start, a.steps, a.repeat, False)
         empty_ops, empty_start = variant(cl, lambda op: False)
         empty = time_program(cl, empty_ops, empty_start, a.steps, a.repeat, False)
         sim.close()
         py = cosim.run(path, t_end=2.0, log=False, overrides={"simulation.loop": "python"})
         py_step = py.metrics["wall_time"] / py.metrics["steps"] * 1e6
-        over = norows - calls
-        if over == over:   # not NaN
-            worst = max(worst, over / n_blocks)
+        over = copies
+        worst = max(worst, over / n_blocks)
         print(f"{path.stem:<28} {n_blocks:>6} {len(cl.owners):>5} {full:7.3f} {norows:8.3f} {calls:7.3f} "
-              f"{empty:7.3f} {over:9.3f} {over / n_blocks:7.3f} {py_step:8.2f}")
+              f"{copies:7.3f} {empty:7.3f} {over:9.3f} {over / n_blocks:7.3f} {py_step:8.2f}")
     print(f"loop overhead per block at most {worst:.3f} us (target <= 0.3 us: {'met' if worst <= 0.3 else 'NOT met'})")
 
 
