@@ -239,6 +239,16 @@ def _start_text(values: list, unit: str) -> str:
 def cmd_check(a) -> int:
     from . import runner, scenario
 
+    if _is_sweep_file(a.scenario):   # a sweep or study file: every run checked, as cosim sweep does first
+        if a.set:
+            raise UserError(f"{a.scenario}: --set applies to a scenario; a sweep file sets its runs' fields itself")
+        from .sweep import load as load_sweep
+        from .sweep import validate
+        spec = load_sweep(a.scenario)
+        validate(spec)
+        print(f"{a.scenario}: ok (a sweep of {len(spec.runs)} runs of {os.path.relpath(spec.base)}; run it with "
+              f"cosim sweep {a.scenario})")
+        return EXIT_OK
     scn = scenario.load(a.scenario, _overrides(a.set))
     built = runner.build(scn)
     try:
@@ -297,6 +307,15 @@ def cmd_check(a) -> int:
         for b in built.blocks:
             b.close()
     return EXIT_OK
+
+
+def _is_sweep_file(path: str) -> bool:
+    """Whether ``path`` is a sweep file (a [sweep] table), read as TOML; False if it does not read."""
+    import tomllib
+    try:
+        return "sweep" in tomllib.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, ValueError):
+        return False   # the scenario loader says what is wrong with it
 
 
 def _loop_of(m, scn) -> str:

@@ -310,3 +310,19 @@ def test_a_run_of_the_default_scenario_imports_neither_scipy_nor_control_nor_tqd
     f = next(tmp_path.glob("*.rrd"))
     assert rerun_verify(f).returncode == 0
     assert read_scalars(f, "/robot/q/1")[0].size == 101
+
+
+def test_check_takes_a_sweep_file(tmp_path, capsys):
+    """`cosim check` on a sweep or study file checks every run as `cosim sweep` does first (it
+    said "unknown key 'cases'"); a bad run is named; --set is refused."""
+    assert main(["check", str(ROOT / "scenarios/studies/drift.toml")]) == 0
+    out = capsys.readouterr().out
+    assert "ok (a sweep of 12 runs of" in out and "drift_base.toml" in out
+    bad = tmp_path / "bad.toml"
+    bad.write_text(f'[sweep]\nname = "bad"\nbase = "{ROOT / "scenarios/slotine_li_2link.toml"}"\n'
+                   '[grid]\n"controller.params.K_D" = [[100.0, 100.0], [1.0]]\n')
+    assert main(["check", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "K_D" in err and "Traceback" not in err
+    assert main(["check", str(ROOT / "scenarios/studies/drift.toml"), "--set", "simulation.t_end=1"]) == 2
+    assert "--set applies to a scenario" in capsys.readouterr().err
