@@ -310,12 +310,15 @@ def cmd_check(a) -> int:
 
 
 def _is_sweep_file(path: str) -> bool:
-    """Whether ``path`` is a sweep file (a [sweep] table), read as TOML; False if it does not read."""
-    import tomllib
+    """Whether ``path`` is a sweep file (a [sweep] table), read as the scenario loader reads a
+    file (a regular file within the size limit); False if it does not read: the loader then
+    says what is wrong with it."""
+    from .errors import CosimError
+    from .scenario import read
     try:
-        return "sweep" in tomllib.loads(Path(path).read_text())
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, ValueError):
-        return False   # the scenario loader says what is wrong with it
+        return "sweep" in read(path)[0]
+    except CosimError:
+        return False
 
 
 def _loop_of(m, scn) -> str:
