@@ -294,7 +294,7 @@ def bind(block: Any, spec: Kernel) -> str | None:
     block._kernel_keep = keep
     lp = LawLoop(pb, nx, int(periodic), int(fresh and nx > 0), 0)
     keep.append(lp)
-    block._c_parts = (lib, lp, ux_buf, y_buf, nu, nx, spans, fresh)
+    block._c_parts = (lib, lp, ux_buf, y_buf, nu, nx, fresh)
     return None
 
 
@@ -305,17 +305,12 @@ def c_step(block: Any):
     if parts is None or block.__dict__.get("_kernel_keep") is None:
         why = block.kernel_refusal() or "its compiled twin is not bound"
         return f"has no C step (its Python law runs: {why})"
-    from cosim.cloop import CStep
-    lib, lp, ux_buf, y_buf, nu, nx, spans, fresh = parts
+    from cosim.cloop import CStep, inputs_in, outputs_out
+    lib, lp, ux_buf, y_buf, nu, nx, fresh = parts
     fn = lambda f: ctypes.cast(f, _P).value
-    base, ybase, me = ux_buf.ctypes.data, y_buf.ctypes.data, ctypes.addressof(lp)
-    ins, at = [], []
-    off = 0
-    for slot, p in zip(block._in_slots, block.inputs):
-        ins.append(("in", slot, base + 8 * off, p.size))
-        at.append((off, off + p.size))
-        off += p.size
-    outs = [("out", slot, ybase + 8 * part.start, part.stop - part.start) for slot, part in spans]
+    me = ctypes.addressof(lp)
+    ins, at = inputs_in(block, ux_buf)   # ux: the inputs one after the other, then x
+    outs = outputs_out(block, y_buf)
     x_view = ux_buf[nu:nu + nx]
 
     def before(k: int) -> int | None:

@@ -240,3 +240,11 @@ def test_every_nth_row_a_late_start_and_a_progress_callback():
     assert c.time[0] == 0.25 and c.time[-1] == pytest.approx(2.0)
     same(py, c)
     assert tp == tc and len(tp) > 10
+
+
+def test_rates_with_too_many_phases_take_the_python_loop():
+    """A rate of 4099 (prime) makes 4099 phases, beyond Master.MAX_PHASES: the run takes the
+    Python loop, says why, and gives the rows it gives with the loop set to Python."""
+    py, c = both(ROOT / "scenarios/slotine_li_2link.toml", t_end=0.5, overrides={"reference.rate": 4099})
+    assert c.metrics["loop"] == "python" and "4099 phases" in c.metrics["loop_why"]
+    same(py, c)

@@ -51,30 +51,11 @@ def function(name: str) -> int | str:
     return ctypes.cast(getattr(lib, name), _P).value
 
 
-def inputs_in(block: Any, buf: np.ndarray) -> tuple[list[tuple], list[tuple[int, int]]]:
-    """The "in" ops of the block's inputs, one after the other into ``buf``, and their spans."""
-    ops, spans, off = [], [], 0
-    for slot, p in zip(block._in_slots, block.inputs):
-        ops.append(("in", slot, buf.ctypes.data + 8 * off, p.size))
-        spans.append((off, off + p.size))
-        off += p.size
-    return ops, spans
-
-
-def outputs_out(block: Any, buf: np.ndarray) -> list[tuple]:
-    """The "out" ops of the block's outputs, one after the other from ``buf``."""
-    ops, off = [], 0
-    for slot, p in zip(block._out_slots, block.outputs):
-        ops.append(("out", slot, buf.ctypes.data + 8 * off, p.size))
-        off += p.size
-    return ops
-
-
 def simple(block: Any, name: str, params: Sequence[Any]) -> Any:
     """The C step of a stateless block whose io is ``name`` in blocks.c over a ``cb_simple``:
     its inputs, the call, its outputs; ``params`` (floats or arrays) one after the other in p.
     The held inputs come back to ``block.u`` after a chunk (as its Python io would leave them)."""
-    from ..cloop import CStep
+    from ..cloop import CStep, inputs_in, outputs_out
     fn = function(name)
     if isinstance(fn, str):
         return fn

@@ -24,7 +24,6 @@ from ..errors import BuildError, RunError
 HERE = Path(__file__).resolve().parent
 CHUNK = 1000          # steps a chunk at most: the wall time between the log's flushes stays short
 MIN_CHUNK = 4         # fewer steps are taken in Python (a chunk's copies in and out cost about 3 steps)
-MAX_OPS = 1 << 20     # a program longer than this (a huge phase count) runs the Python loop
 
 COPY, AXPB, CALL, ROW = 0, 1, 2, 3
 DONE, PYTHON, FAILED, BEYOND = 0, 1, 2, 3
@@ -53,7 +52,8 @@ class CStep:
 
     - ``("in", slot, address, n)``: the slot's n values into the block's buffer;
     - ``("out", slot, address, n)``: the block's buffer into the slot;
-    - ``("bus", dst_slot, dst_elem, src_slot, src_elem, n, factor, offset)``: slot to slot;
+    - ``("bus", dst_slot, dst_elem, src_slot, src_elem, n, factor, offset)``: slot to slot,
+      ``factor * x + offset``, or a plain copy for factor None;
     - ``("call", function, self[, label])``: ``int function(void *self, double t, double H)``, 0
       or failed; the label names what it calls (an FMI function) in a crash report;
     - ``("move", dst, src, n)``: between the block's own buffers;
@@ -126,23 +126,18 @@ class Compiled:
         self._addr = lambda s, i=0: base + 8 * (int(self.off[s]) + i)
         self.spans = [(s, int(self.off[s]), int(self.off[s + 1])) for s in range(len(sizes))]
         h = m.h
-        phases = m._schedule()
-        P = len(phases)
+        P = run.P   # the phases of the run's schedule (Schedule._phase_blocks)
         ops: list[tuple] = []
         owners: list[tuple[Any, str]] = []
         self.owners, self.labels = owners, {}   # per op: (block, where); per call op: what it calls
         start: list[int] = []
         for j in range(P):
-            for where, blocks, H in (("io", [b for b in m._io_blocks if j % b.rate == 0], None),
-                                     ("advance", [b for b in m._adv_blocks if j % b.rate == 0], True),
-                                     ("refresh", [b for b in m._refreshers if (j + 1) % b.rate == 0], None)):
+            for where, blocks in zip(("io", "advance", "refresh"), m._phase_blocks(j)):
                 start.append(len(ops))
                 for b in blocks:
                     for spec in getattr(steps[b.name], where):
-                        ops.append(self._op(spec, b.rate * h if H else 0.0, b, where))
+                        ops.append(self._op(spec, b.rate * h if where == "advance" else 0.0, b, where))
                         owners.append((b, where))
-                if len(ops) > MAX_OPS:
-                    raise RunError("internal: compiled program too long")
         start.append(len(ops))
         self.ops = (Op * max(len(ops), 1))(*ops)
         self.start = np.asarray(start, dtype=np.int64)
@@ -185,9 +180,9 @@ class Compiled:
             op.kind, op.n, op.dst, op.src = COPY, n, self._addr(s), addr
         elif kind == "bus":
             _, ds, di, ss, si, n, f, o = spec
-            plain = f == 1.0 and o == 0.0 and n == 1   # as the Python wire: a run is f x + o
-            op.kind, op.n, op.dst, op.src, op.f, op.o = (COPY if plain else AXPB), n, self._addr(ds, di), \
-                self._addr(ss, si), f, o
+            op.kind, op.n, op.dst, op.src = (COPY if f is None else AXPB), n, self._addr(ds, di), self._addr(ss, si)
+            if f is not None:
+                op.f, op.o = f, o
         elif kind == "call":
             _, fn, obj, *label = spec
             op.kind, op.fn, op.self, op.f = CALL, fn, obj, H
@@ -273,10 +268,33 @@ class Compiled:
 
 def compile_run(master: Any, run: Any) -> Compiled | None:
     """The program of a started run, or None when it takes the Python loop (master._c_refusal says why)."""
+    if run.P > master.MAX_PHASES:   # the program holds every phase; the Python loop makes them as it goes
+        master._c_refusal = (f"the rates make {run.P} phases (the least common multiple), more than the "
+                             f"compiled loop lays out ({master.MAX_PHASES})")
+        return None
     master._c_refusal = refusal(master)
     if master._c_refusal is not None:
         return None
     return Compiled(master, master._c_steps, run)
+
+
+def inputs_in(block: Any, buf: np.ndarray) -> tuple[list[tuple], list[tuple[int, int]]]:
+    """The "in" ops of the block's inputs, one after the other into ``buf``, and their spans."""
+    ops, spans, off = [], [], 0
+    for slot, p in zip(block._in_slots, block.inputs):
+        ops.append(("in", slot, buf.ctypes.data + 8 * off, p.size))
+        spans.append((off, off + p.size))
+        off += p.size
+    return ops, spans
+
+
+def outputs_out(block: Any, buf: np.ndarray) -> list[tuple]:
+    """The "out" ops of the block's outputs, one after the other from ``buf``."""
+    ops, off = [], 0
+    for slot, p in zip(block._out_slots, block.outputs):
+        ops.append(("out", slot, buf.ctypes.data + 8 * off, p.size))
+        off += p.size
+    return ops
 
 
 def counts(k0: int, k1: int, rate: int, shift: int = 0) -> int:

@@ -255,9 +255,15 @@ class Schedule:
         return [self._phase(j) for j in range(P)]
 
     def _phase(self, j: int) -> tuple[list, list, list]:
-        return ([b.io for b in self._io_blocks if j % b.rate == 0],
-                [(b.advance, b.rate * self.h) for b in self._adv_blocks if j % b.rate == 0],
-                [b.refresh for b in self._refreshers if (j + 1) % b.rate == 0])
+        io, adv, ref = self._phase_blocks(j)
+        return ([b.io for b in io], [(b.advance, b.rate * self.h) for b in adv], [b.refresh for b in ref])
+
+    def _phase_blocks(self, j: int) -> tuple[list[Block], list[Block], list[Block]]:
+        """The blocks that do io and advance at step j (mod P), and that refresh at j + 1: the
+        Python loop's call lists and the compiled loop's program (cosim.cloop) are made of them."""
+        return ([b for b in self._io_blocks if j % b.rate == 0],
+                [b for b in self._adv_blocks if j % b.rate == 0],
+                [b for b in self._refreshers if (j + 1) % b.rate == 0])
 
     def _needs_refresh(self, b: Block) -> bool:
         """A block's state outputs must be published after its step, unless the block also has

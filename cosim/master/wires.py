@@ -87,11 +87,14 @@ class Wire(PythonBlock):
         vals[self._out_slots[0]] = self._fill(vals, self._in_slots)
 
     def c_step(self):
-        """The same copies in C: bus to bus, each term of the destination's elements."""
+        """The same copies in C, bus to bus, as _fill makes them (an unscaled element copied, the
+        others f x + o)."""
         from ..cloop import CStep
-        y = self._out_slots[0]
-        return CStep(io=[("bus", y, d.start, self._in_slots[i], s.start, d.stop - d.start, f, o)
-                         for d, i, s, f, o in self.terms])
+        y, ins = self._out_slots[0], self._in_slots
+        return CStep(io=[*(("bus", y, d, ins[i], s, 1, None, None) for d, i, s in self._copy),
+                         *(("bus", y, d, ins[i], s, 1, f, o) for d, i, s, f, o in self._scale),
+                         *(("bus", y, d.start, ins[i], s.start, d.stop - d.start, f, o)
+                           for d, i, s, f, o in self._runs)])
 
     def output(self, t: float, x: np.ndarray, u: tuple) -> tuple:
         """The same value from the inputs ``u`` (for the linearizer, which evaluates blocks so)."""

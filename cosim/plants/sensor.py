@@ -140,7 +140,8 @@ class Sensor(Seeded, PythonBlock):
         generator state after them: tests/test_cloop_blocks.py), and after it moves the generator
         on by the rows it used. A step the loop leaves after the sensor's advance in it (another
         block's call failed) is given back as it was before that advance."""
-        from ..cblocks import SensorC, function, inputs_in, outputs_out
+        from ..cblocks import SensorC, function
+        from ..cloop import inputs_in, outputs_out
         from ..cloop import CHUNK, CStep, counts
         fns = [function(f) for f in ("cb_sensor_io", "cb_sensor_advance")]
         if any(isinstance(f, str) for f in fns):
